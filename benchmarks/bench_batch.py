@@ -1,8 +1,9 @@
 """Throughput of ``shbake.bake_many`` for jobs = 1 .. CPUs and the default, 1K and 4K maps.
 
 Run: ``python benchmarks/bench_batch.py [--rounds 3] [--copies-1k 100]
-[--copies-4k 12] [--small 10] [--order 3] [--irradiance-map 64x32] [--dask] [-v]``
-(a count of 0 leaves that batch out; ``-v`` prints every round's seconds).
+[--copies-4k 12] [--small 10] [--order 3] [--irradiance-map 64x32] [--dask]
+[--hog 1] [-v]`` (a count of 0 leaves that batch out; ``--hog N`` keeps N
+CPUs busy with other processes every other round; ``-v`` prints every run).
 
 Batches (each of copies of one map, hard links where possible):
 
@@ -188,6 +189,12 @@ def main() -> None:
     ap.add_argument("--irradiance-map", default=None, help="e.g. 64x32 (default: none)")
     ap.add_argument("--dask", action="store_true", help="also a Dask LocalCluster of CPUs workers")
     ap.add_argument("-v", "--verbose", action="store_true", help="print every round's seconds")
+    ap.add_argument(
+        "--hog",
+        type=int,
+        default=0,
+        help="every other round, keep N CPUs busy with other processes (a loaded machine)",
+    )
     ap.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -224,9 +231,11 @@ def main() -> None:
         runs = []  # {"batch", "jobs", "seconds": [1st, 2nd], "mode", "others"}
         starts = []
         for r in range(args.rounds):
-            starts += in_child("pool", n_cpu)["seconds"]
+            hogs = start_hogs(args.hog if r % 2 else 0)
+            if not hogs:
+                starts += in_child("pool", n_cpu)["seconds"]
             order = [(b, c) for b, _, _ in batches for c in configs]
-            k = r % len(configs)
+            k = (r // 2 if args.hog else r) % len(configs)
             for b, c in order[k:] + order[:k]:
                 out = os.path.join(tmp, f"out{len(runs)}")
                 spec = {"paths": paths[b], "out": out, "jobs": c, "cpus": n_cpu, "options": opts}
@@ -239,11 +248,14 @@ def main() -> None:
                     check_same(ref, f"{out}-0", f"{b} jobs={c}")
                 for i in range(2):
                     shutil.rmtree(f"{out}-{i}", ignore_errors=True)
+            for h in hogs:
+                h.kill()
+                h.wait()
             print(f"round {r + 1}/{args.rounds} done", file=sys.stderr, flush=True)
 
         if args.verbose:
             for x in runs:
-                secs = " ".join(f"{t:6.2f}" for t in x["seconds"])
+                secs = " ".join(f"{t:7.3f}" for t in x["seconds"])
                 print(f"{x['batch']:9s} {x['jobs']:>8s} {secs}  others {x['others']:4.2f} CPU"
                       f"  {x['modes'][0] if x['jobs'] == 'default' else ''}")  # fmt: skip
         load = " ".join(f"{v:.1f}" for v in os.getloadavg())
@@ -314,7 +326,7 @@ def table(title, runs, batches, configs, n_cpu) -> None:
     print(f"\n{title}: {len(runs)} runs")
     print(
         f"{'batch':13s} {'jobs':>8s} {'runs':>4s} | {'1st call':>8s} {'maps/s':>7s} {'ratio':>6s}"
-        f" | {'2nd call':>8s} {'maps/s':>7s} {'ratio':>6s} | how the default ran"
+        f" | {'2nd call':>8s} {'maps/s':>7s} {'ratio':>6s} | how the default ran (1st call)"
     )
     for b, _, n in batches:
         sel = {c: [x for x in runs if x["batch"] == b and x["jobs"] == c] for c in configs}
@@ -328,19 +340,24 @@ def table(title, runs, batches, configs, n_cpu) -> None:
             (s1, s2), (r1, r2) = med[c], (n / med[c][0], n / med[c][1])
             note = pool_note([x["modes"][0] for x in sel[c]]) if c == "default" else ""
             print(
-                f"{b + f' ×{n}':13s} {c:>8s} {len(sel[c]):4d} | {s1:7.2f}s {r1:7.2f} "
-                f"{r1 / best[0]:6.2f} | {s2:7.2f}s {r2:7.2f} {r2 / best[1]:6.2f} | {note}"
+                f"{b + f' ×{n}':13s} {c:>8s} {len(sel[c]):4d} | {s1:7.3f}s {r1:7.2f} "
+                f"{r1 / best[0]:6.2f} | {s2:7.3f}s {r2:7.2f} {r2 / best[1]:6.2f} | {note}"
             )
 
 
 def pool_note(modes: list[str]) -> str:
-    """How the default ran: ``pool in 2/3 (from job 5, 7); else in-process: 1.0 CPUs free``."""
-    pooled = [m for m in modes if "pool of" in m]
-    here = sorted({m.split("no pool: ", 1)[-1].rstrip(")") for m in modes if "pool of" not in m})
-    text = f"pool in {len(pooled)}/{len(modes)}"
-    if pooled:
-        text += " (from job " + ", ".join(m.rsplit(" ", 1)[-1] for m in pooled) + ")"
-    return text + ("; else in-process: " + "; ".join(here) if here else "")
+    """How the default ran: ``workers joined in 2/3 (from job 5, 7); else: <why not>``."""
+    joined = [m for m in modes if "joined by" in m]
+    here = sorted({m.split("no pool: ", 1)[-1].rstrip(")") for m in modes if "joined by" not in m})
+    text = f"workers joined in {len(joined)}/{len(modes)}"
+    if joined:
+        text += " (from job " + ", ".join(m.rsplit(" ", 1)[-1] for m in joined) + ")"
+    return text + ("; else: " + "; ".join(here) if here else "")
+
+
+def start_hogs(n: int) -> list:
+    """``n`` processes that keep a CPU busy each (another user's work)."""
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
 
 
 def check_same(ref: str, other: str, label: str) -> None:

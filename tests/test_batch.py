@@ -348,9 +348,10 @@ def test_an_interrupted_batch_says_how_many_were_not_started(tmp_path):
     assert [r.status for r in again.results] == ["skipped"] + ["ok"] * 3
 
 
-def test_default_jobs_moves_the_rest_to_a_pool_when_worth_it(tmp_path, monkeypatch):
+def test_default_jobs_is_this_process_joined_by_workers_when_worth_it(tmp_path, monkeypatch):
     import shbake
     from shbake.batch import runner
+    from shbake.io import images
 
     src = make_tree(tmp_path, corrupt=False)
     paths = [str(src / rel) for rel in GOOD]
@@ -360,11 +361,10 @@ def test_default_jobs_moves_the_rest_to_a_pool_when_worth_it(tmp_path, monkeypat
     assert shbake.bake_many(paths, tmp_path / "j1", jobs=1).exit_code == 0
     me = str(os.getpid())
     monkeypatch.setattr(runner, "_cpus", lambda: 2)
-    monkeypatch.setattr(runner._FreeCpus, "free", lambda self: 2.0)
     start = runner._Warmup.__init__
 
-    def started_at_once(self, workers):  # the pool is up for the next job (not timed)
-        start(self, workers)
+    def started_at_once(self, *args):  # the pool is up for the next job (not timed)
+        start(self, *args)
         self.ready.wait(60)
 
     monkeypatch.setattr(runner._Warmup, "__init__", started_at_once)
@@ -373,55 +373,26 @@ def test_default_jobs_moves_the_rest_to_a_pool_when_worth_it(tmp_path, monkeypat
     here = shbake.bake_many(paths, tmp_path / "here")
     assert here.mode == "in-process (no pool: the rest was too short)"
     assert {r.worker.split("@")[0] for r in here.results} == {me}
-    # long enough, but no second CPU free (other processes use it): all in this process
+    # long enough: a pool of one worker is started after the first job and, once up
+    # (here at once), takes jobs from the same queue as this process, which bakes on
+    # (with its share of the decode threads, restored after)
     monkeypatch.setattr(runner, "POOL_WARMUP_SECONDS", 0.0)
-    monkeypatch.setattr(runner._FreeCpus, "free", lambda self: 1.2)
-    busy = shbake.bake_many(paths, tmp_path / "busy")
-    assert busy.mode == "in-process (no pool: 1.2 CPUs free)"
-    assert {r.worker.split("@")[0] for r in busy.results} == {me}
-    # long enough and two CPUs free: a pool is started after the second job (the
-    # first is not measured) and takes the rest once it is up, here after the third
-    monkeypatch.setattr(runner._FreeCpus, "free", lambda self: 1.8)
     res = shbake.bake_many(paths, tmp_path / "auto")
-    assert res.exit_code == 0 and res.mode == "in-process, then a process pool of 2 from job 4"
+    assert res.exit_code == 0 and res.mode == "in-process, joined by 1 pool worker(s) from job 2"
     pids = [r.worker.split("@")[0] for r in res.results]
-    assert pids[:3] == [me] * 3 and me not in pids[3:] and len(set(pids[3:])) <= 2
+    assert pids[0] == me and len(set(pids[1:]) - {me}) == 1
+    assert images.DECODE_THREADS is None
     pool = log_records(tmp_path / "auto", "pool")
-    assert pool[0]["workers"] == 2 and pool[0]["from_job"] == 4 and pool[0]["cpus_free"] == 1.8
+    assert pool[0]["workers"] == 1 and pool[0]["from_job"] == 2
     assert log_records(tmp_path / "auto", "end")[-1]["mode"] == res.mode
-    outs = [coeff_bytes(tmp_path / d) for d in ("j1", "here", "busy", "auto")]
+    # a batch of big local inputs starts the pool with its first job
+    monkeypatch.setattr(runner, "POOL_WARMUP_SECONDS", float("inf"))
+    monkeypatch.setattr(runner, "EAGER_POOL_BYTES", 1)
+    eager = shbake.bake_many(paths, tmp_path / "eager")
+    assert eager.mode.startswith("in-process, joined by 1 pool worker(s) from job ")
+    assert len({r.worker for r in eager.results}) == 2
+    outs = [coeff_bytes(tmp_path / d) for d in ("j1", "here", "auto", "eager")]
     assert len(outs[0]) == 10 and all(o == outs[0] for o in outs)
-
-
-def test_free_cpus_counts_this_process_and_idle_cpus(monkeypatch):
-    from shbake.batch import runner
-
-    clock = {"wall": 100.0, "cpu": 10.0, "idle": 1000.0}
-    monkeypatch.setattr(runner.time, "monotonic", lambda: clock["wall"])
-    monkeypatch.setattr(runner.time, "process_time", lambda: clock["cpu"])
-    monkeypatch.setattr(runner, "_idle_seconds", lambda: clock["idle"])
-    monkeypatch.setattr(runner, "_cpus", lambda: 4)
-    f = runner._FreeCpus()
-    f.sample()
-    clock.update(wall=100.1, cpu=10.1, idle=1000.2)
-    f.sample()
-    assert f.free() is None  # 0.1 s: too short to tell
-    clock.update(wall=101.0, cpu=11.2, idle=1001.0)  # 1.2 CPUs ours + 1.0 idle
-    f.sample()
-    assert f.free() == pytest.approx(2.2)
-    for k in range(2, 12):  # then 1 CPU ours + 2 idle; what is older than SPAN is forgotten
-        clock.update(wall=100.0 + k, cpu=11.2 + (k - 1), idle=1001.0 + 2 * (k - 1))
-        f.sample()
-    assert f.free() == pytest.approx(3.0)
-    clock.update(wall=112.0, cpu=22.2, idle=1029.0)  # 1 + 8 "idle": capped at the CPU count
-    f.sample()
-    assert f.free() == 4.0
-    monkeypatch.setattr(runner, "_idle_seconds", lambda: None)  # not Linux: every CPU
-    g = runner._FreeCpus()
-    g.sample()
-    clock["wall"] += 1
-    g.sample()
-    assert g.free() == 4.0
 
 
 def test_bake_without_an_output_folder_writes_into_the_working_directory(

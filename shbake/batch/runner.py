@@ -6,10 +6,11 @@ SIGTERM in the driver (:class:`_Stop`) and in pool workers
 (:func:`_worker_init`, :func:`_pool_job`, :func:`_dask_job`) stay at module
 level so that they pickle by name.
 
-Without ``--jobs`` a batch starts in this process and moves the rest to a
-pool of :func:`default_jobs` workers once the rest, at the rate measured so
-far, would take longer than :data:`POOL_WARMUP_SECONDS` (:func:`_run_auto`;
-the figures behind it: ``docs/batch.md``, ``benchmarks/bench_batch.py``).
+Without ``--jobs`` a batch runs in this process, joined by ``default_jobs() -
+1`` pool workers once the rest, at the rate measured so far, would take
+longer than :data:`POOL_WARMUP_SECONDS` (or from the start for 1 GiB of
+inputs): :func:`_run_auto`; the figures behind it: ``docs/batch.md``,
+``benchmarks/bench_batch.py``.
 """
 
 from __future__ import annotations
@@ -141,7 +142,8 @@ def _worker_signal(signum, frame):
 
 def _worker_init(decode_threads: int = 1) -> None:
     """Process-pool worker start: one BLAS thread each, ``decode_threads`` OpenEXR
-    decode threads (the cores available / the workers), signals end the current job."""
+    decode threads (the cores available / the workers), signals end the current job,
+    and the worker leaves if its parent goes (:func:`_leave_with_parent`)."""
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     from shbake.io import images
@@ -149,6 +151,25 @@ def _worker_init(decode_threads: int = 1) -> None:
     images.DECODE_THREADS = max(1, int(decode_threads))
     signal.signal(signal.SIGINT, _worker_signal)
     signal.signal(signal.SIGTERM, _worker_signal)
+    t = threading.Thread(
+        target=_leave_with_parent, args=(os.getppid(),), name="shbake-parent", daemon=True
+    )
+    t.start()
+
+
+def _leave_with_parent(ppid: int) -> None:
+    """End this worker once its parent (the forkserver, which ends with the driver) is
+    gone: an idle worker of a driver that died (killed, or exited while a pool it no
+    longer needed was still starting) would otherwise wait on its queue forever.
+    A running job ends first (its files complete, or removed if it was signalled);
+    queued ones come back "not started"; the last result gets 3 s to be sent."""
+    while os.getppid() == ppid:
+        time.sleep(1.0)
+    _worker["signalled"] = True
+    while _worker["in_job"]:
+        time.sleep(0.2)
+    time.sleep(3.0)
+    os._exit(128 + signal.SIGTERM)
 
 
 def _pool_job(job: Job, force: bool) -> BakeResult:
@@ -188,25 +209,34 @@ def _cpus() -> int:
 
 
 def default_jobs() -> int:
-    """The pool size when ``--jobs`` is not given: one worker per CPU available.
+    """At most this many processes bake when ``--jobs`` is not given: the CPUs
+    available to this process (this one plus up to ``default_jobs() - 1`` pool
+    workers; how many join, and when, is decided while the batch runs:
+    :func:`_run_auto`).
 
-    Measured (``benchmarks/bench_batch.py``, ``docs/batch.md``): once started,
-    a pool of one worker per core bakes more maps per second than fewer
-    workers, 1K maps and 4K maps alike, although a worker decodes with one
-    thread where ``--jobs 1`` decodes with every core (the hashing,
-    projection and writing are single-threaded).  What a pool costs is its
-    start-up, so without ``--jobs`` a batch starts in this process and gets
-    the pool only when the rest is long enough to repay it
-    (:data:`POOL_WARMUP_SECONDS`).
+    Measured on 2 cores (``benchmarks/bench_batch.py``, ``docs/batch.md``):
+    two bakers beat one for 1K and 4K maps alike, although a pool worker
+    decodes with one thread where ``--jobs 1`` decodes with both (hashing,
+    projection and writing are single-threaded), on an idle machine and with
+    CPU-bound processes beside them (the scheduler shares the CPUs by
+    runnable threads); what a pool costs is its start-up (0.4 s), more than
+    it gains on a batch of a few tenths of a second.  Hence: one baker per
+    CPU, this process first, the workers once the batch is long enough.
     """
     return _cpus()
 
 
-#: Without ``--jobs``: a pool is started in the background once the rest of the
-#: batch would take longer than this in this process (and two CPUs are free):
-#: a pool takes about this long to start (0.4 s measured cold, forkserver
-#: included), so one started for a shorter rest would be up too late to help.
+#: Without ``--jobs``: pool workers are started in the background once the rest
+#: of the batch would take longer than this in this process: a pool takes
+#: about this long to start (0.4 s measured cold, forkserver included), so one
+#: started for a shorter rest would be up too late to take a job.
 POOL_WARMUP_SECONDS = 0.5
+
+#: Without ``--jobs``: pool workers are started with the batch, before any job
+#: is measured, when its local inputs hold at least this many bytes: at 1 GB/s
+#: (faster than one core hashes and decodes EXR; 0.33 GB/s measured here) that
+#: is a second of work at the least, well over :data:`POOL_WARMUP_SECONDS`.
+EAGER_POOL_BYTES = 1 << 30
 
 
 def _decode_threads(workers: int) -> int:
@@ -288,8 +318,8 @@ def run_jobs(
     """Run planned jobs in this process, a process pool or on Dask; log each one.
 
     ``n_jobs`` is the pool size (1 runs in this process; default: in this
-    process, the rest on a pool of :func:`default_jobs` workers once it is
-    long enough to repay the pool's start-up, :data:`POOL_WARMUP_SECONDS`);
+    process, joined by ``default_jobs() - 1`` pool workers once the rest is
+    long enough: :func:`_run_auto`);
     ``scheduler`` (an address such as ``tcp://host:8786``) or ``client`` (a
     ``distributed.Client``) runs the jobs on Dask instead.
     ``progress`` shows a bar (terminal) or periodic lines on stderr,
@@ -314,9 +344,9 @@ def run_jobs(
     if on_dask:
         mode = f"dask {scheduler or getattr(client, 'scheduler', '') or ''}".strip()
     elif n_jobs == 1 or len(jobs) <= 1 or (auto and len(jobs) < 4):
-        mode = "in-process"  # (auto: a pool would get at most 2 jobs, after 2 in here)
+        mode = "in-process"  # (auto: the pool would be up for at most one job)
     elif auto:
-        mode = f"in-process, then a process pool of {n_jobs} if the rest is worth it"
+        mode = f"in-process, joined by up to {n_jobs - 1} pool worker(s) when worth it"
     else:
         mode = f"process pool of {min(n_jobs, len(jobs))}"
     state = {"mode": mode}
@@ -339,16 +369,15 @@ def run_jobs(
         if on_result:
             on_result(res)
 
-    def to_pool(first: int, workers: int, estimate: float, free: float) -> None:
-        state["mode"] = f"in-process, then a process pool of {workers} from job {first + 1}"
+    def to_pool(first: int, workers: int, estimate: float | None) -> None:
+        state["mode"] = f"in-process, joined by {workers} pool worker(s) from job {first + 1}"
         log.write(
             {
                 "event": "pool",
                 "time": _now(),
                 "workers": workers,
                 "from_job": first + 1,
-                "rest_in_process_s": round(estimate, 3),
-                "cpus_free": round(free, 2),
+                "rest_in_process_s": None if estimate is None else round(estimate, 3),
             }
         )
 
@@ -414,58 +443,58 @@ def _run_here(jobs, todo, force, stop: _Stop, done, started) -> None:
         done(i, _run_one_here(jobs[i], force, stop))
 
 
-def _work_seconds(res: BakeResult) -> float:
-    """The job's measured stages (hash, read, project, write...): its ``total``
-    less what only a first job pays (imports, first-use set-up)."""
-    return sum(v for k, v in res.timings.items() if k != "total")
-
-
-def _idle_seconds() -> float | None:
-    """Idle time so far of the CPUs this process may run on (Linux ``/proc/stat``:
-    idle + iowait), or None where it cannot be read."""
-    try:
-        mine = os.sched_getaffinity(0)
-        tick = os.sysconf("SC_CLK_TCK")
-        with open("/proc/stat", encoding="ascii") as f:
-            lines = f.readlines()
-    except (AttributeError, OSError, ValueError):
-        return None
-    idle = 0
-    for line in lines:
-        name, *vals = line.split()
-        if name[3:].isdigit() and name.startswith("cpu") and int(name[3:]) in mine:
-            idle += int(vals[3]) + int(vals[4])
-    return idle / tick
-
-
-class _FreeCpus:
-    """CPUs this process had while it baked in-process: its own CPU time plus the
-    idle time of its CPUs, over the wall time, in the last few seconds (other
-    processes' load counts against it).  Without ``/proc/stat``, every CPU."""
-
-    SPAN = 5.0  # seconds looked back at most
-    MIN_SPAN = 0.2  # at least (idle time is counted in 10 ms ticks)
-
-    def __init__(self):
-        self.samples = deque()
-
-    def sample(self) -> None:
-        self.samples.append((time.monotonic(), time.process_time(), _idle_seconds()))
-        while len(self.samples) > 2 and self.samples[-1][0] - self.samples[1][0] >= self.SPAN:
-            self.samples.popleft()
-
-    def free(self) -> float | None:
-        """CPUs free to this process (up to :func:`_cpus`); None: not measured long enough."""
-        (w0, c0, i0), (w1, c1, i1) = self.samples[0], self.samples[-1]
-        if w1 - w0 < self.MIN_SPAN:
-            return None
-        if i0 is None or i1 is None:
-            return float(_cpus())
-        return min(float(_cpus()), max(0.0, (c1 - c0) + (i1 - i0)) / (w1 - w0))
-
-
 def _pid() -> int:
+    time.sleep(0.01)  # long enough for every started worker to take one
     return os.getpid()
+
+
+def _make_pool(workers: int, decode_threads: int | None = None):
+    from concurrent.futures import ProcessPoolExecutor
+
+    threads = _decode_threads(workers) if decode_threads is None else decode_threads
+    return ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=_pool_context(),
+        initializer=_worker_init,
+        initargs=(threads,),
+    )
+
+
+def _end_pool(pool, stopped: bool) -> None:
+    """Shut a pool down; when the batch was stopped, no worker outlives it."""
+    procs = list(getattr(pool, "_processes", {}).values())
+    if stopped:
+        _signal_workers(pool)
+    pool.shutdown(wait=not stopped, cancel_futures=True)
+    if stopped:
+        end = time.monotonic() + 5.0
+        for proc in procs:
+            with contextlib.suppress(Exception):
+                proc.join(max(0.0, end - time.monotonic()))
+                if proc.is_alive():
+                    proc.kill()
+
+
+def _stopping(stop: _Stop, exc: BaseException, grace: float = 2.0) -> bool:
+    """Whether the batch is stopping, allowing ``grace`` seconds for a signal to arrive
+    when ``exc`` is a broken pool: a signal sent to the whole process group ends the
+    forkserver too, which breaks the pool (its status pipes close) before the driver's
+    own handler may have run (the driver may be inside a decode, holding the GIL)."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    if stop.stopped or not isinstance(exc, BrokenProcessPool):
+        return stop.stopped
+    end = time.monotonic() + grace
+    while not stop.stopped and time.monotonic() < end:
+        time.sleep(0.05)
+    return stop.stopped
+
+
+def _signal_workers(pool) -> None:
+    """SIGTERM to a pool's workers: each ends its current job (or leaves, when idle)."""
+    for proc in list(getattr(pool, "_processes", {}).values()):
+        with contextlib.suppress(Exception):
+            os.kill(proc.pid, signal.SIGTERM)
 
 
 class _Warmup:
@@ -473,127 +502,263 @@ class _Warmup:
 
     Starting a pool takes a few tenths of a second (the forkserver imports
     numpy, OpenEXR and shbake, then forks the workers), nearly all of it in
-    other processes on an idle CPU: the driver only waits on a socket, in this
-    thread.  ``ready`` is set once every worker has run a no-op (or the start
-    failed: ``error``).
+    other processes, on CPUs this process does not use: the driver's helper
+    thread only waits on a socket.  ``ready`` is set once every worker has
+    run a no-op (or the start failed: ``error``): a pool shut down while a
+    worker still starts would leave that worker failing on the gone queue.
     """
 
-    def __init__(self, workers: int):
+    def __init__(self, workers: int, decode_threads: int, on_ready=None):
         self.workers = workers
         self.pool = None
         self.error = None
         self.ready = threading.Event()
-        self.thread = threading.Thread(target=self._start, name="shbake-pool-start", daemon=True)
+        self.lock = threading.Lock()
+        self.abandoned = False
+        self.on_ready = on_ready  # called in the start thread once up (takes the pool or not)
+        self.thread = threading.Thread(
+            target=self._start, args=(decode_threads,), name="shbake-pool-start", daemon=True
+        )
         self.thread.start()
 
-    def _start(self) -> None:
+    def _start(self, decode_threads: int) -> None:
+        pool = None
         try:
-            self.pool = _make_pool(self.workers)
-            for f in [self.pool.submit(_pid) for _ in range(self.workers)]:
-                f.result()
+            pool = _make_pool(self.workers, decode_threads)
+            pids = set()
+            for _ in range(100):  # until every worker has run one (is past its start)
+                pids |= {f.result() for f in [pool.submit(_pid) for _ in range(self.workers)]}
+                if len(pids) >= self.workers:
+                    break
         except BaseException as e:  # noqa: BLE001 - reported by the driver
             self.error = e
-        finally:
+        with self.lock:
+            self.pool = pool
             self.ready.set()
+            abandoned = self.abandoned
+        if abandoned:
+            if pool is not None:  # nobody wants it any more
+                _end_pool(self.take() or pool, False)
+        elif self.on_ready is not None:
+            self.on_ready(self)
+
+    def take(self):
+        """The pool, now owned by the caller."""
+        with self.lock:
+            pool, self.pool = self.pool, None
+        return pool
+
+    def close(self, stopped: bool = False) -> None:
+        """Stop the pool if nobody took it; one still starting ends itself when up
+        (the batch does not wait for it)."""
+        with self.lock:
+            self.abandoned = True
+            pool, self.pool = self.pool, None
+        if pool is not None:
+            _end_pool(pool, stopped)
+
+
+class _Helpers:
+    """Pool workers that take jobs from the batch's queue beside this process.
+
+    A feeder thread keeps each worker busy with one job, taken from
+    ``pending`` (shared with the driver, under ``lock``) as the worker's
+    last one ends, and puts ``(index, result)`` on ``results`` for the
+    driver, which alone logs them.  When the batch is stopped it submits
+    nothing more and waits (at most 10 s) for the jobs running; if the pool
+    breaks (a worker died) it fails the jobs it had and stops helping.
+    """
+
+    def __init__(self, pool, workers, jobs, force, pending, lock, started, stop, results):
+        self.pool, self.workers, self.jobs, self.force = pool, workers, jobs, force
+        self.pending, self.lock, self.started, self.stop = pending, lock, started, stop
+        self.results = results
+        self.thread = threading.Thread(target=self._feed, name="shbake-helpers", daemon=True)
+        self.thread.start()
+
+    def _feed(self) -> None:
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool
+
+        inflight, deadline = {}, None
+        try:
+            while True:
+                if not self.stop.stopped:
+                    with self.lock:
+                        while self.pending and len(inflight) < self.workers:
+                            i = self.pending.popleft()
+                            try:
+                                f = self.pool.submit(_pool_job, self.jobs[i], self.force)
+                            except BaseException:
+                                self.pending.appendleft(i)  # the driver will do it
+                                raise
+                            self.started.add(i)
+                            inflight[f] = i
+                elif deadline is None:
+                    deadline = time.monotonic() + 10.0
+                if not inflight or (deadline is not None and time.monotonic() > deadline):
+                    return
+                finished, _ = wait(list(inflight), timeout=0.1, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    i = inflight.pop(f)
+                    exc = f.exception()
+                    if exc is None:
+                        self.results.put((i, f.result()))
+                    elif _stopping(self.stop, exc):
+                        why = "its worker was stopped"
+                        self.results.put((i, _interrupted(self.jobs[i], self.stop.signum, why)))
+                    else:
+                        self.results.put((i, _failed(self.jobs[i], exc)))
+                        if isinstance(exc, BrokenProcessPool):
+                            raise exc
+        except BaseException as e:  # noqa: BLE001 - the pool broke: the driver carries on
+            for i in inflight.values():
+                self.results.put((i, _failed(self.jobs[i], e)))
+            inflight.clear()
+
+    @property
+    def busy(self) -> bool:
+        return self.thread.is_alive()
 
     def close(self) -> None:
-        """Stop the pool (when not used): wait for its start, then end its workers."""
-        self.ready.wait(30.0)
-        if self.pool is not None:
-            procs = list(getattr(self.pool, "_processes", {}).values())
-            self.pool.shutdown(wait=False, cancel_futures=True)
-            end = time.monotonic() + 5.0
-            for proc in procs:
-                with contextlib.suppress(Exception):
-                    proc.join(max(0.0, end - time.monotonic()))
-                    if proc.is_alive():
-                        proc.kill()
+        self.thread.join(15.0)
+        _end_pool(self.pool, self.stop.stopped)
 
 
 def _run_auto(jobs, force, workers: int, stop: _Stop, done, started, to_pool, state) -> None:
-    """Jobs in this process; the rest on a pool once one is up and worth it.
+    """The jobs in this process, joined by ``workers - 1`` pool workers when worth it.
 
-    After each job from the second on (the first pays the imports and the
-    first decode), the rest is estimated at the mean wall time of the last
-    three jobs times the jobs left.  When it exceeds
-    :data:`POOL_WARMUP_SECONDS` and at least two CPUs were free to this
-    process meanwhile (:class:`_FreeCpus`; other processes' load counts
-    against them), a pool of that many workers (at most ``workers``) is
-    started in the background (:class:`_Warmup`) while the jobs go on here;
-    once it is up, the rest goes to it if at least two jobs per worker are
-    left (fewer would leave a worker idle at the end, and a worker bakes a
-    map slower than this process, which decodes with every core), else the
-    pool is stopped and the batch ends here.
+    After each job the rest is estimated at the mean wall time of the last
+    three jobs (after the first alone: half its time, :func:`_per_job`)
+    times the jobs left.  When it exceeds :data:`POOL_WARMUP_SECONDS` a pool
+    is started in the background (:class:`_Warmup`) while this process bakes
+    on; a batch whose local inputs hold :data:`EAGER_POOL_BYTES` or more
+    starts it with its first job.  Once the pool is up, if two jobs still
+    wait, its workers take jobs from the same queue (:class:`_Helpers`) until
+    it is empty; else the pool is stopped.  This process never waits for a
+    pool to start (one still starting when the batch ends ends itself) and
+    never stops baking: a short batch is exactly ``--jobs 1``.  Every baker
+    decodes with (CPUs / bakers) threads: the workers from their start, this
+    process (unless ``shbake.io.images.DECODE_THREADS`` is set) from when they
+    join, every core before.
     """
+    import queue
+
+    from shbake.io import images
+
+    lock = threading.Lock()  # the queue of jobs, shared with the helpers' feeder
+    pending = deque(range(len(jobs)))
+    results = queue.SimpleQueue()  # (index, result) or ("pool", to_pool's arguments)
     recent = deque(maxlen=3)
-    cpus = _FreeCpus()
-    warm = free = None
-    why = "the rest was too short"
-    t_end = None
-    try:
-        for i in range(len(jobs)):
-            if stop.stopped:
-                return
-            if i == 1:
-                cpus.sample()
-            started.add(i)
-            done(i, _run_one_here(jobs[i], force, stop))
-            now = time.monotonic()
-            if t_end is not None:
-                recent.append(now - t_end)
-            t_end = now
-            if not i:
-                continue
-            cpus.sample()
-            left = len(jobs) - i - 1
-            if stop.stopped or left < 2:
-                continue
-            if warm is False:  # a pool was tried and not used: the rest stays here
-                continue
-            if warm is None:
-                estimate = left * sum(recent) / len(recent)
-                free = cpus.free()
-                if estimate <= POOL_WARMUP_SECONDS or free is None:
-                    continue
-                cores = min(workers, int(free + 0.5))
-                if cores < 2:
-                    why = f"{free:.1f} CPUs free"
-                    continue
-                if min(cores, left // 2) >= 2:
-                    warm = _Warmup(min(cores, left // 2))
-                continue
-            if not warm.ready.is_set():
-                continue
-            if warm.error is not None or left < 2 * warm.workers:
-                why = (
-                    f"the pool did not start: {type(warm.error).__name__}: {warm.error}"
-                    if warm.error is not None
-                    else f"the pool was up with only {left} job(s) left"
-                )
-                warm.close()
-                warm = False
-                continue
-            pool, warm_workers = warm.pool, warm.workers
-            warm.pool = None  # _run_pool owns it now
-            to_pool(i + 1, warm_workers, left * sum(recent) / len(recent), free)
-            todo = list(range(i + 1, len(jobs)))
-            _run_pool(jobs, todo, force, warm_workers, stop, done, started, pool)
-            return
-        state["mode"] = f"in-process (no pool: {why})"
-    finally:
-        if warm:
+    own_threads = images.DECODE_THREADS
+    box = {"helpers": None, "closed": False, "why": "the rest was too short"}
+    box_lock = threading.Lock()
+
+    def adopt(warm: _Warmup) -> bool:
+        """Give the started pool's workers the queue (once, from either thread), or not."""
+        with box_lock, lock:
+            left = len(pending)
+            if box["closed"] or box["helpers"] is not None:
+                return False
+            if warm.error is not None:
+                box["why"] = f"the pool did not start: {type(warm.error).__name__}: {warm.error}"
+                return False
+            if left < 2:
+                box["why"] = "the pool was up with fewer than 2 jobs left"
+                return False
+            n = warm.workers
+            pool = warm.take()
+            stop.on_signal = lambda signum: _signal_workers(pool)
+            per_job = _per_job(recent, first_job) if first_job is not None else None
+            rest = None if per_job is None else left * per_job
+            results.put(("pool", (len(jobs) - left, n, rest)))
+            box["helpers"] = _Helpers(pool, n, jobs, force, pending, lock, started, stop, results)
+            if own_threads is None:  # from now on, decode with this process's share
+                images.DECODE_THREADS = max(1, _cpus() // (n + 1))
+            return True
+
+    def adopt_or_close(warm: _Warmup) -> None:  # (eager: in the start thread, when up)
+        if not adopt(warm):
             warm.close()
 
+    def drain(block: bool = False) -> None:
+        while True:
+            try:
+                i, res = results.get(timeout=0.1) if block else results.get_nowait()
+            except queue.Empty:
+                return
+            if i == "pool":
+                to_pool(*res)
+            else:
+                done(i, res)
+            block = False
 
-def _make_pool(workers: int):
-    from concurrent.futures import ProcessPoolExecutor
+    warm = lazy = first_job = None  # warm: the pool started (lazy: by this loop)
+    t_start = t_end = time.monotonic()
+    if workers >= 2 and len(jobs) >= 2 * workers and _input_bytes(jobs) >= EAGER_POOL_BYTES:
+        warm = _Warmup(workers - 1, max(1, _cpus() // workers), adopt_or_close)
+    try:
+        while not stop.stopped:
+            drain()
+            if lazy is not None and lazy.ready.is_set():
+                if not adopt(lazy):
+                    lazy.close()
+                lazy = None
+            with lock:
+                i = pending.popleft() if pending else None
+                if i is not None:
+                    started.add(i)
+            if i is None:
+                break
+            done(i, _run_one_here(jobs[i], force, stop))
+            now = time.monotonic()
+            if first_job is None:
+                first_job = now - t_start
+            else:
+                recent.append(now - t_end)
+            t_end = now
+            if warm is not None or workers < 2:
+                continue
+            with lock:
+                left = len(pending)
+            if left >= 2 and left * _per_job(recent, first_job) > POOL_WARMUP_SECONDS:
+                bakers = min(workers, left // 2 + 1)  # two jobs a worker at least
+                warm = lazy = _Warmup(bakers - 1, max(1, _cpus() // bakers))
+        with box_lock:
+            box["closed"] = True  # no pool joins from now on
+        helpers = box["helpers"]
+        while helpers is not None and (helpers.busy or not results.empty()):
+            drain(block=True)  # the workers' last jobs
+        drain()
+        if helpers is None:
+            state["mode"] = f"in-process (no pool: {box['why']})"
+    finally:
+        with box_lock:
+            box["closed"] = True
+        stop.on_signal = None
+        images.DECODE_THREADS = own_threads
+        if box["helpers"] is not None:
+            box["helpers"].close()
+        drain()
+        if warm is not None:
+            warm.close(stop.stopped)
 
-    return ProcessPoolExecutor(
-        max_workers=workers,
-        mp_context=_pool_context(),
-        initializer=_worker_init,
-        initargs=(_decode_threads(workers),),
-    )
+
+def _input_bytes(jobs) -> int:
+    """The bytes of the batch's local inputs (remote ones and patterns count 0)."""
+    total = 0
+    for job in jobs:
+        with contextlib.suppress(OSError, ValueError):
+            if not _is_remote(job.input) and "{face}" not in job.input:
+                total += os.path.getsize(job.input)
+    return total
+
+
+def _per_job(recent, first: float) -> float:
+    """The expected wall time of a job in this process: the mean of the last ones, or,
+    after the first alone, half of it (it pays the imports and OpenEXR's first decode:
+    2 to 3 times a later job, measured for 1K and 4K maps)."""
+    return sum(recent) / len(recent) if recent else first / 2
 
 
 def _run_pool(jobs, todo, force, workers: int, stop: _Stop, done, started, pool=None) -> None:
@@ -607,9 +772,7 @@ def _run_pool(jobs, todo, force, workers: int, stop: _Stop, done, started, pool=
     pool = pool or make()
 
     def forward(signum):  # the driver was signalled: end the workers' current jobs
-        for proc in list(getattr(pool, "_processes", {}).values()):
-            with contextlib.suppress(Exception):
-                os.kill(proc.pid, signal.SIGTERM)
+        _signal_workers(pool)
 
     stop.on_signal = forward
     pending = deque(todo)
@@ -652,7 +815,7 @@ def _run_pool(jobs, todo, force, workers: int, stop: _Stop, done, started, pool=
                 exc = f.exception()
                 if exc is None:
                     done(i, f.result())
-                elif stop.stopped:
+                elif _stopping(stop, exc):
                     done(i, _interrupted(jobs[i], stop.signum, "its worker was stopped"))
                 else:
                     broke = broke or isinstance(exc, BrokenProcessPool)
@@ -667,19 +830,10 @@ def _run_pool(jobs, todo, force, workers: int, stop: _Stop, done, started, pool=
                 pool = make()
     finally:
         stop.on_signal = None
-        procs = list(getattr(pool, "_processes", {}).values())
         if stop.stopped:
-            forward(None)
             for f in list(inflight):
                 f.cancel()
-        pool.shutdown(wait=not stop.stopped, cancel_futures=True)
-        if stop.stopped:  # no worker outlives the batch
-            end = time.monotonic() + 5.0
-            for proc in procs:
-                with contextlib.suppress(Exception):
-                    proc.join(max(0.0, end - time.monotonic()))
-                    if proc.is_alive():
-                        proc.kill()
+        _end_pool(pool, stop.stopped)
 
 
 _MAIN_GUARD = (
@@ -798,8 +952,8 @@ def bake_many(
         folder of the inputs).
     jobs : int, optional
         Local worker processes (1 runs in this process; default: in this
-        process, then the rest on a pool of one worker per CPU once the rest
-        is long enough to repay starting it).
+        process, joined by one pool worker per CPU but one once the rest is
+        long enough to gain from them; ``docs/batch.md``).
     scheduler, client : optional
         A Dask scheduler address, or a ``distributed.Client``: run on Dask.
     force : bool

@@ -42,8 +42,8 @@ internal failures; 130/143 when interrupted by SIGINT/SIGTERM; 2 usage.
     "--jobs",
     type=click.IntRange(1),
     default=None,
-    help="Local worker processes; 1 runs in this process (default: in this process, the rest "
-    "on a pool of one worker per free CPU once it is long enough to gain; docs/batch.md).",
+    help="Local worker processes; 1 runs in this process (default: in this process, joined "
+    "by one pool worker per CPU but one once the rest is long enough; docs/batch.md).",
 )
 @click.option(
     "--scheduler",
