@@ -119,12 +119,13 @@ def project_outputs(
     again as it was read (its settings) for the preview and for verify.
     Adds a ``verify`` section to ``res.coeffs`` when ``verify``.
     """
-    from shbake.render import remedies_for, render_map, ringing_report
+    from shbake.render import remedies_for, render_map, ringing_record, ringing_report
 
     cs = res.coeffs
     out = ProjectOutputs()
     out.where = input_path
     out.report = ringing_report(cs.irradiance, cs.channels, read_lights(cs))
+    cs.extra["ringing"] = ringing_record(out.report)
     out.remedies = remedies_for(cs, out.report, res.advice.get("lights"))
     if irradiance_map is not None:
         spec = map_size_for(res.layout, map_size)

@@ -512,7 +512,7 @@ def ringing_warning(report: dict, what: str = "", remedies: str | None = None) -
 
     ``remedies`` (:func:`shbake.core.ringing.remedies_text`): what removes the
     ringing and what it costs, measured on these coefficients; without it the
-    warning names ``--window optimal`` without a figure.
+    warning names no remedy (advice is measured, never canned).
     """
     if report["min"] >= 0:
         return None
@@ -528,8 +528,8 @@ def ringing_warning(report: dict, what: str = "", remedies: str | None = None) -
         f"{where}the {what_rings} {report.get('quantity', 'irradiance')} is negative (ringing): "
         f"luminance minimum "
         f"{report['min']:.4g}{rel} at direction (x, y, z) = ({x:.3f}, {y:.3f}, {z:.3f}), "
-        f"latitude {report['latitude_deg']:.1f}°, longitude {report['longitude_deg']:.1f}°; "
-        + (remedies or "--window optimal removes it at the least cost")
+        f"latitude {report['latitude_deg']:.1f}°, longitude {report['longitude_deg']:.1f}°"
+        + (f"; {remedies}" if remedies else "")  # a remedy only with its measured cost
     )
 
 
@@ -581,6 +581,58 @@ def remedies_for(cs: CoeffSet, report: dict, lights_advice: dict | None = None) 
         return None
     costs = window_costs(cs.radiance, cs.channels, cs.irradiance)
     return remedies_text(costs, lights_advice) or None
+
+
+def ringing_record(report: dict) -> dict:
+    """The ``ringing`` section of coeffs.json, from a :func:`ringing_report` of the file's
+    irradiance (lights included): ``quantity``, ``rings`` (the luminance minimum is
+    negative), ``minimum``, ``mean`` and the world-frame ``direction`` of the minimum.
+
+    Written by ``project`` and ``batch`` beside the coefficients, turned with them by
+    :func:`shbake.rotate.rotate_set` (the minimum of ``E(R^T d)`` is at ``R d``), and read by
+    ``render-irradiance`` (:func:`ringing_recorded`) so that a pipe warns once.
+    """
+    return {
+        "quantity": report.get("quantity", "irradiance"),
+        "rings": bool(report["min"] < 0),
+        "minimum": float(report["min"]),
+        "mean": float(report["mean"]),
+        "direction": [float(v) for v in report["direction"]],
+    }
+
+
+#: Two minima of the same function found by the certified search agree far below this
+#: (relative to the larger of the mean and the minimum); a rotation or a different
+#: window moves the minimum by far more, unless it leaves the function as it was.
+RINGING_SAME = 1e-9
+
+
+def ringing_recorded(cs: CoeffSet, report: dict) -> bool:
+    """Whether ``report`` is the ringing the file's ``ringing`` section already records
+    (the same quantity and the same negative minimum to :data:`RINGING_SAME`): the
+    command that baked the file has warned of it, so a pipe need not warn twice."""
+    rec = cs.extra.get("ringing")
+    if not isinstance(rec, dict) or not rec.get("rings") or report["min"] >= 0:
+        return False
+    if rec.get("quantity", "irradiance") != report.get("quantity", "irradiance"):
+        return False
+    try:
+        recorded = float(rec["minimum"])
+    except (KeyError, TypeError, ValueError):
+        return False
+    scale = max(abs(float(report["mean"])), abs(float(report["min"])))
+    return abs(recorded - float(report["min"])) <= RINGING_SAME * scale
+
+
+def ringing_repeat(report: dict) -> str:
+    """The note for a ringing :func:`ringing_recorded` already records (the warning, with
+    its remedies, was printed by the command that baked the file)."""
+    x, y, z = (round(v, 3) + 0.0 for v in report["direction"])
+    return (
+        f"the {report.get('quantity', 'irradiance')} rings as recorded in the file's ringing "
+        f"section (minimum {report['min']:.4g} at ({x:.3f}, {y:.3f}, {z:.3f})); its warning "
+        "and remedies were given when it was baked"
+    )
 
 
 def ringing_summary(report: dict) -> str:

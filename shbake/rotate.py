@@ -106,6 +106,11 @@ def rotate_set(
     lights = read_lights(cs, where)
     if lights:  # a light at d moves to R d
         out.extra["lights"] = [li.record() for li in rotate_lights(lights, r)]
+    ring = cs.extra.get("ringing")
+    if isinstance(ring, dict) and isinstance(ring.get("direction"), list):
+        # the minimum of E(R^T d) is at R d (shbake.render.ringing_record)
+        d = r @ np.asarray(ring["direction"], dtype=np.float64)
+        out.extra["ringing"] = {**ring, "direction": [float(v) for v in d]}
     return out
 
 

@@ -46,6 +46,7 @@ import math
 import os
 import time
 import warnings
+from collections.abc import Callable
 
 import numpy as np
 
@@ -179,6 +180,7 @@ def verify(
     pixels: PixelPolicy | None = None,
     where: str = "coeffs.json",
     model: str = "sh",
+    progress: Callable[[str], None] | None = None,
     **overrides,
 ) -> dict:
     """Errors of ``cs``'s irradiance and of the order's truncation floor against the truth.
@@ -206,6 +208,10 @@ def verify(
         :data:`shbake.core.models.MODELS` fitted to its radiance: the
         ``coefficients`` row then measures that model (``model`` and
         ``stored_numbers`` are added to the result).
+    progress : callable, optional
+        Called with a short line as the work goes: each stage of a map read
+        whole, and each block of rows of a map read in blocks
+        (``rows 2048/8192 (25%)``).
 
     Returns
     -------
@@ -234,7 +240,7 @@ def verify(
         if _in_blocks(img):  # read a block of rows at a time: projection and truth interleaved
             img = dataclasses.replace(img, streamed=True)
             t_open = time.perf_counter()
-            radiance, truth, method, secs = _streamed(img, n, (wn, hn), nrm)
+            radiance, truth, method, secs = _streamed(img, n, (wn, hn), nrm, progress)
             match = _check_source(cs, img, where)  # the file was hashed meanwhile
             width, height = img.width, img.height
             # seconds reading (the pixel policy included), projecting, summing the truth
@@ -243,7 +249,7 @@ def verify(
             t_truth = t_proj + secs[2]
         else:
             radiance, truth, method, match, (t_read, t_proj, t_truth), (width, height) = _whole(
-                img, cs, n, (wn, hn), nrm, where
+                img, cs, n, (wn, hn), nrm, where, progress or _silent
             )
     finally:
         if opened:
@@ -324,7 +330,11 @@ def _in_blocks(env: EnvMap) -> bool:
     return env.header.whole_bytes * WHOLE_PATH_FACTOR > env.read.memory_limit
 
 
-def _whole(img: EnvMap, cs: CoeffSet, n: int, grid, nrm, where: str):
+def _silent(_line: str) -> None:
+    pass
+
+
+def _whole(img: EnvMap, cs: CoeffSet, n: int, grid, nrm, where: str, progress=_silent):
     """The radiance and the truth of a map decoded whole.
 
     Returns ``(radiance, truth, method, sha256 match, (read, project, truth end
@@ -333,6 +343,7 @@ def _whole(img: EnvMap, cs: CoeffSet, n: int, grid, nrm, where: str):
     from shbake.pipeline import project_image
 
     wn, hn = grid
+    progress("reading the map")
     img.load()
     planes, layout = img.planes, img.layout
     match = _check_source(cs, img, where)
@@ -348,19 +359,21 @@ def _whole(img: EnvMap, cs: CoeffSet, n: int, grid, nrm, where: str):
     except ValueError as e:
         raise InputError(f"{img.path}: {e}") from None
     t_proj = time.perf_counter()
+    progress(f"brute-force truth at {wn}×{hn} normals")
     truth, method = map_irradiance(pix, layout, wn, hn)
     t_truth = time.perf_counter()
     size = (int(pix.shape[-2]), int(pix.shape[1])) if layout == "faces" else (img.width, img.height)
     return radiance, truth, method, match, (t_read, t_proj, t_truth), size
 
 
-def _streamed(env: EnvMap, n: int, grid, nrm):
+def _streamed(env: EnvMap, n: int, grid, nrm, progress=None):
     """The radiance and the truth of a streamed map, in one traversal of its rows.
 
     Each block (pixel policy applied) goes to the order-``n`` projector, as
     ``project`` streams (:func:`shbake.pipeline._stream_project`), and to the
     block-accumulating truth of :mod:`shbake.core.reference`.  Returns
-    ``(radiance, truth, method, (read, project, truth seconds))``.
+    ``(radiance, truth, method, (read, project, truth seconds))``; ``progress``
+    (optional) is told the rows done after each block.
     """
     from shbake.core.projection import CubeProjector, LatLongProjector
     from shbake.pipeline import _cube_rows
@@ -378,6 +391,12 @@ def _streamed(env: EnvMap, n: int, grid, nrm):
         proj = CubeProjector(s, n, layout)
         method, truth = "direct", CubeBruteForce(s, layout, nrm)
     spent = {"project": 0.0, "truth": 0.0}
+    total_rows = w if layout == "cube-strip" else h  # a strip's kernel gets a face's rows
+
+    def done(start, blocks):
+        if progress is not None:
+            end = start + int(blocks[0][1][0].shape[0])
+            progress(f"rows {end}/{total_rows} ({100 * end // total_rows}%)")
 
     def timed(key, fn, *args):
         t = time.perf_counter()
@@ -395,6 +414,7 @@ def _streamed(env: EnvMap, n: int, grid, nrm):
         else:  # a cross: the block's rows routed to their faces
             timed("project", _cube_rows, proj, layout, s, start, blocks[0][1])
             timed("truth", _cube_rows, truth, layout, s, start, blocks[0][1])
+        done(start, blocks)
 
     def restart():
         proj.reset(c)

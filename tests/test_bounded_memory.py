@@ -283,3 +283,29 @@ def test_band_limited_streamed_is_exact(tmp_path):
     v = verify(path, cs, memory_limit="64K")
     assert v["coefficients"]["relative_rms_error"] < 1e-4
     assert v["mean_irradiance"] == pytest.approx(math.pi, rel=1e-3)
+
+
+@pytest.mark.parametrize("layout", ["latlong", "cube-strip"])
+def test_verify_tells_progress_per_block_of_rows(tmp_path, sun_exr, layout):
+    """verify(progress=...) is told the rows done after each block of a map read in
+    blocks (strictly increasing, ending at all of them), and the stages of a whole map."""
+    if layout == "latlong":
+        p, total = sun_exr, 512
+    else:
+        s = total = 128
+        faces = np.random.default_rng(3).random((6, s, s, 3)).astype(np.float32)
+        p = str(tmp_path / "strip.exr")
+        write_image(p, assemble_cube(faces, "cube-strip"), envmap="cube")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cs = project_file(p, 3).coeffs
+    lines = []
+    streamed = verify(p, cs, (16, 8), memory_limit="64K", progress=lines.append)
+    done = [int(m.split()[1].split("/")[0]) for m in lines]
+    assert len(done) >= 2 and done == sorted(set(done)) and done[-1] == total
+    assert all(m.startswith("rows ") and m.split()[1].endswith(f"/{total}") for m in lines)
+    assert lines[-1].endswith("(100%)")
+    lines.clear()
+    whole = verify(p, cs, (16, 8), progress=lines.append)
+    assert lines[0] == "reading the map" and lines[-1].startswith("brute-force truth at 16×8")
+    _same_figures(streamed, whole)

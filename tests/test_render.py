@@ -216,7 +216,8 @@ def test_cli_render_stdin_cube_and_window(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 2 and lines[0].startswith("shbake: warning: stdin: the SH irradiance")
+    # project warned of this ringing (its file records it): render-irradiance notes it once
+    assert len(lines) == 2 and lines[0].startswith("stdin: the irradiance rings as recorded")
     assert "8×48 cube irradiance (half)" in lines[1]
     img = read_image(str(out))
     assert (img.width, img.height, img.pixel_type, img.envmap) == (8, 48, "half", "cube")
@@ -291,3 +292,37 @@ def test_cli_project_irradiance_map_and_preview(tmp_path):
     assert str(spec.format) == "uint8"
     px = buf.get_pixels(oiio.UINT8)
     assert px.std() > 5  # a picture, not a constant
+
+
+def test_a_pipe_warns_of_ringing_once(tmp_path):
+    """project | rotate | render-irradiance: the warning once, from project; the file's
+    ringing section records the minimum, turned with the coefficients; a quantity or a
+    file that differs from what was recorded is warned of again."""
+    r = run("project", asset("sky_latlong.exr"), "--order", "3", "-o", "-")
+    assert r.returncode == 0 and r.stderr.count("shbake: warning:") == 1, r.stderr
+    rec = json.loads(r.stdout)["ringing"]
+    assert rec["rings"] and rec["quantity"] == "irradiance" and rec["minimum"] < 0
+    r2 = run("rotate", "-", "--yaw", "40", "-o", "-", stdin=r.stdout)
+    assert r2.returncode == 0, r2.stderr
+    turned = json.loads(r2.stdout)["ringing"]
+    yaw = math.radians(40.0)  # active rotation about +y: d -> R d (conventions.rotation)
+    x, y, z = rec["direction"]
+    want = [math.cos(yaw) * x + math.sin(yaw) * z, y, -math.sin(yaw) * x + math.cos(yaw) * z]
+    np.testing.assert_allclose(turned["direction"], want, atol=1e-12)
+    assert turned["minimum"] == rec["minimum"]
+    out = tmp_path / "irr.exr"
+    r3 = run("render-irradiance", "-", "--map-size", "32x16", "-o", str(out), stdin=r2.stdout)
+    assert r3.returncode == 0 and "shbake: warning" not in r3.stderr, r3.stderr
+    assert "rings as recorded" in r3.stderr
+    # the rotated coefficients' own minimum is the recorded one, found where it was turned to
+    cs = json.loads(r2.stdout)
+    cs["ringing"]["minimum"] *= 0.5  # a file whose record does not match: warned again
+    r4 = run("render-irradiance", "-", "--map-size", "32x16", "-o", str(out), stdin=json.dumps(cs))
+    assert r4.returncode == 0 and r4.stderr.count("shbake: warning:") == 1, r4.stderr
+    r5 = run(
+        "render-irradiance", "-", "--quantity", "radiance", "--map-size", "32x16", "-o", str(out),
+        stdin=r2.stdout,
+    )  # fmt: skip
+    assert r5.returncode == 0 and "the SH radiance is negative" in r5.stderr, r5.stderr
+    # no remedy is named unless its cost was measured (none is, for radiance)
+    assert "--window" not in r5.stderr.split("warning:")[1].splitlines()[0]

@@ -10,6 +10,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from conftest import asset
 from hypothesis import given, settings
@@ -175,6 +176,11 @@ def test_every_section_survives_rotate_render_export_and_batch(tmp_path):
     d2 = json.loads(rot.read_text())
     assert set(d2) == set(d) | {"rotation"}
     for k in written | {"from_the_future"}:
+        if k == "ringing":  # the minimum's direction turns with the coefficients (yaw 90°)
+            x, y, z = d[k]["direction"]
+            np.testing.assert_allclose(d2[k]["direction"], [z, y, -x], atol=1e-15)
+            assert {**d2[k], "direction": None} == {**d[k], "direction": None}
+            continue
         assert d2[k] == d[k], k
     # and again, composing: every section still there
     r = _run("rotate", str(rot), "--yaw", "-90", "-o", str(tmp_path / "r2.json"))

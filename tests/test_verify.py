@@ -124,3 +124,25 @@ def test_cli_verify_json_and_max_error(tmp_path):
     assert r.returncode == 4 and r.stderr.count("\n") == 1 and "exceeds" in r.stderr
     r = run("verify", asset("sky_latlong.exr"), str(c), "--normals", "32by16")
     assert r.returncode == 2 and r.stderr.startswith("shbake: error:")
+
+
+@pytest.mark.parametrize("tty", [True, False])
+def test_progress_redraws_one_line_on_a_terminal_only(capsys, monkeypatch, tty):
+    """cli.common.Progress: on a terminal each line redraws the last (\\r, erase line) and
+    done() clears it; off a terminal a terminal-only progress prints nothing at all."""
+    from shbake.cli.common import Progress
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: tty)
+    show = Progress("m.exr", redraw=lambda m: True, terminal_only=True)
+    show("rows 64/128 (50%)")
+    show("rows 128/128 (100%)")
+    show.done()
+    err = capsys.readouterr().err
+    if tty:
+        assert err == ("\r\033[Km.exr: rows 64/128 (50%)\r\033[Km.exr: rows 128/128 (100%)\r\033[K")
+    else:
+        assert err == ""
+    # stage lines that do not redraw are printed as lines either way
+    line = Progress("m.exr", redraw=lambda m: m.startswith("timing"))
+    line("writing the report")
+    assert capsys.readouterr().err == "m.exr: writing the report\n"

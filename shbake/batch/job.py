@@ -234,6 +234,19 @@ def _ringing(cs) -> dict:
     return {"rings": bool(rep["min"] < 0), **rep}
 
 
+def _timed_ringing(res, cs, timings: dict) -> dict | None:
+    """:func:`_ringing` of ``cs``, timed into ``timings``; a failure is a warning of ``res``
+    (a report: the bake itself stands)."""
+    t = time.perf_counter()
+    try:
+        return _ringing(cs)
+    except Exception as e:  # noqa: BLE001 - a report; the outputs are written
+        res.warnings.append(f"no ringing report: {type(e).__name__}: {e}")
+        return None
+    finally:
+        timings["ringing"] = time.perf_counter() - t
+
+
 # --------------------------------------------------------------------------- outputs
 
 
@@ -336,19 +349,21 @@ def _bake_job(job: Job, force: bool, *, catch: bool = True, measure: bool = Fals
 
                         pr = project_file(local, job.settings)
                         timings.update(pr.timings)
+                        res.ringing = _timed_ringing(res, pr.coeffs, timings)
+                        if res.ringing is not None:  # the file records it, as project's do
+                            from shbake.render import ringing_record
+
+                            pr.coeffs.extra["ringing"] = ringing_record(res.ringing)
                         t = time.perf_counter()
                         res.written = _write_outputs(job, pr.coeffs, out, local)
                         timings["write"] = time.perf_counter() - t
                     finally:
-                        res.warnings = [" ".join(str(w.message).split()) for w in caught]
+                        caught = [" ".join(str(w.message).split()) for w in caught]
+                        res.warnings = caught + res.warnings
                 res.coeffs = pr.coeffs
                 res.status = "ok"
-            t = time.perf_counter()
-            try:
-                res.ringing = _ringing(res.coeffs)
-            except Exception as e:  # noqa: BLE001 - a report; the outputs are written
-                res.warnings.append(f"no ringing report: {type(e).__name__}: {e}")
-            timings["ringing"] = time.perf_counter() - t
+            if res.status == "skipped":
+                res.ringing = _timed_ringing(res, res.coeffs, timings)
     except JobInterrupted as e:
         if not catch:
             raise

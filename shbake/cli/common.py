@@ -10,13 +10,48 @@ import click
 
 from shbake.errors import ShbakeError
 
-__all__ = ["run_command", "say", "fail"]
+__all__ = ["run_command", "say", "fail", "Progress"]
 
 
 def say(message: str, quiet: bool = False) -> None:
     """Print a line of the human summary on stderr (nothing with ``--quiet``)."""
     if not quiet:
         click.echo(message, err=True)
+
+
+class Progress:
+    """Progress of long work on stderr, as ``NAME: message`` lines.
+
+    On a terminal a line that ``redraw(message)`` selects (a timing round, a
+    block of rows) overwrites the previous such line; off a terminal those
+    lines are printed one per line, or dropped with ``terminal_only`` (so a log
+    or a script reading stderr sees only the stage lines).  ``done()`` clears
+    a line left open.
+    """
+
+    def __init__(self, name: str, redraw=lambda message: False, terminal_only: bool = False):
+        self.name = name
+        self.redraw = redraw
+        self.terminal_only = terminal_only
+        self.tty = sys.stderr.isatty()
+        self.open = False
+
+    def __call__(self, message: str) -> None:
+        line = f"{self.name}: {message}"
+        if self.redraw(message):
+            if self.tty:
+                click.echo("\r\033[K" + line, err=True, nl=False)
+                self.open = True
+                return
+            if self.terminal_only:
+                return
+        self.done()
+        say(line)
+
+    def done(self) -> None:
+        if self.open:
+            click.echo("\r\033[K", err=True, nl=False)
+            self.open = False
 
 
 def fail(message: str, code: int = 2):

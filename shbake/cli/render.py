@@ -135,6 +135,8 @@ def render_irradiance(
         remedies_for,
         render_map,
         resolve_window,
+        ringing_recorded,
+        ringing_repeat,
         ringing_summary,
         write_map,
     )
@@ -205,7 +207,10 @@ def render_irradiance(
     # after the writes, so a failed run prints one line; --quiet silences the summary, never
     # a warning that the result is wrong (negative irradiance)
     plain = win is None and model == "sh"
-    warn_ringing(report, where, remedies_for(cs, report) if plain else None)
+    if ringing_recorded(cs, report):  # a pipe from project: it warned of this minimum
+        say(f"{where}: {ringing_repeat(report)}", quiet)
+    else:
+        warn_ringing(report, where, remedies_for(cs, report) if plain else None)
     rec = win if win is not None else cs.extra.get("window")
     if output is not None:
         h, w = pixels.shape[:2]

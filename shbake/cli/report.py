@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import sys
-
 import click
 
-from shbake.cli.common import say
+from shbake.cli.common import Progress, say
 from shbake.cli.options import SettingType
 from shbake.conventions import LAYOUTS
 from shbake.settings import parse_grid, parse_orders
@@ -96,7 +94,7 @@ def report(
     from shbake.report import check_output_folder, pareto_table, study, write_report
 
     check_output_folder(folder)  # before minutes of work, not after
-    show = None if quiet else _Progress(input_path)
+    show = None if quiet else Progress(input_path, redraw=lambda m: m.startswith("timing round"))
     rep = study(
         input_path,
         orders=orders,
@@ -116,26 +114,3 @@ def report(
         for line in pareto_table(rep).splitlines():
             say(line)
         say(f"wrote {paths['html']} and {paths['index']}")
-
-
-class _Progress:
-    """Progress lines on stderr; on a terminal the timing rounds overwrite one line."""
-
-    def __init__(self, name: str):
-        self.name = name
-        self.tty = sys.stderr.isatty()
-        self.open = False
-
-    def __call__(self, msg: str) -> None:
-        line = f"{self.name}: {msg}"
-        if self.tty and msg.startswith("timing round"):
-            click.echo("\r\033[K" + line, err=True, nl=False)
-            self.open = True
-            return
-        self.done()
-        say(line)
-
-    def done(self) -> None:
-        if self.open:
-            click.echo("\r\033[K", err=True, nl=False)
-            self.open = False

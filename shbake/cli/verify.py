@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from shbake.cli.common import say
+from shbake.cli.common import Progress, say
 from shbake.cli.options import SettingType, model_option, setting_option
 from shbake.settings import parse_fraction, parse_grid
 
@@ -73,17 +73,24 @@ def verify(
     limit = max_error
     cs = read_coeffs(coeffs_path)
     where = "stdin" if coeffs_path == "-" else coeffs_path
-    result = run_verify(
-        env_path,
-        cs,
-        grid,
-        where=where,
-        model=model,
-        layout=layout,
-        layer=layer,
-        part=part,
-        memory_limit=memory_limit,
-    )
+    # on a terminal one line, redrawn per stage and per block of rows; nothing off one
+    show = None if quiet else Progress(env_path, redraw=lambda m: True, terminal_only=True)
+    try:
+        result = run_verify(
+            env_path,
+            cs,
+            grid,
+            where=where,
+            model=model,
+            layout=layout,
+            layer=layer,
+            part=part,
+            memory_limit=memory_limit,
+            progress=show,
+        )
+    finally:  # an error prints on a line of its own
+        if show is not None:
+            show.done()
     if json_path is not None:
         text = json.dumps(json_safe(result), indent=2, sort_keys=True, allow_nan=False) + "\n"
         write_text_atomic(json_path, text)

@@ -150,6 +150,12 @@ SECTIONS = {
         Section("verify", "shbake.verify", "measured error against brute force", _object("verify")),
         Section("lights", "shbake.pipeline", "compact sources as disk lights", _check_lights),
         Section(
+            "ringing",
+            "shbake.render",
+            "the minimum of the irradiance the file gives, and whether it is negative",
+            _object("ringing"),
+        ),
+        Section(
             "light_extraction",
             "shbake.pipeline",
             "--lights: threshold, predicted errors, facts per light",
