@@ -376,3 +376,32 @@ def test_cli(tmp_path, monkeypatch, capsys):
     assert run(["export", str(path), "-f", "bogus"]) == 2
     assert run(["export", str(path) + ".missing", "-f", "three"]) == 3
     assert run(["export", str(path), "-f", "three", "-o", str(tmp_path / "no" / "x")]) == 5
+
+
+@pytest.mark.parametrize(
+    "name, fmt",
+    [("probe.gltf", "gltf"), ("sh.txt", "filament"), ("p.GLSL", "glsl"), ("p.frag", "glsl"),
+     ("p.hlsl", "hlsl"), ("p.fx", "hlsl")],
+)  # fmt: skip
+def test_cli_infers_the_format_from_the_suffix(tmp_path, capsys, name, fmt):
+    """export -o probe.gltf writes what --format gltf writes, byte for byte."""
+    path = tmp_path / "c.json"
+    write_coeffs(make_cs(3), str(path))
+    assert run(["export", str(path), "-o", str(tmp_path / name), "-q"]) == 0
+    assert run(["export", str(path), "-f", fmt, "-o", str(tmp_path / "x"), "-q"]) == 0
+    assert (tmp_path / name).read_bytes() == (tmp_path / "x").read_bytes()
+
+
+@pytest.mark.parametrize(
+    "name, says",
+    [("p.json", "may be three, babylon, unity, unreal, json"), ("p.glb", "binary glTF"),
+     ("-", "stdout has no suffix"), ("p.xyz", "names no format")],
+)  # fmt: skip
+def test_cli_a_suffix_that_names_no_format_is_a_usage_error(tmp_path, capsys, name, says):
+    path = tmp_path / "c.json"
+    write_coeffs(make_cs(3), str(path))
+    out = name if name == "-" else str(tmp_path / name)
+    assert run(["export", str(path), "-o", out]) == 2
+    err = capsys.readouterr().err
+    assert says in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / name).exists()

@@ -44,8 +44,9 @@ file (with any window) are what every format reproduces.
     "--format",
     "fmt",
     type=click.Choice(_FORMATS, case_sensitive=False),
-    required=True,
-    help="Target format.",
+    default=None,
+    help="Target format (default: from the output's suffix: .gltf, .txt filament, "
+    ".glsl/.frag/.vert, .hlsl/.fx; a .json needs --format).",
 )
 @click.option("-o", "--output", default="-", show_default=True, help="Output file; - is stdout.")
 @click.option(
@@ -64,6 +65,10 @@ def export(coeffs_path, fmt, output, frame, model, quiet):
 
     if frame is not None and frame not in FRAME_NAMES:
         raise UsageError(f"--frame: unknown frame {frame!r} (one of {', '.join(FRAME_NAMES)})")
+    if fmt is None:
+        from shbake.export import format_for_path
+
+        fmt = format_for_path(output)
     cs = read_coeffs(coeffs_path)
     text = run(cs, fmt.lower(), frame=frame, model=model)
     write_text_atomic(output, text)

@@ -20,7 +20,15 @@ from __future__ import annotations
 from shbake.errors import ShbakeError, UsageError
 from shbake.export._common import ExportWarning, UnverifiedConventionWarning
 
-__all__ = ["FORMATS", "SHADER_FORMATS", "export", "ExportWarning", "UnverifiedConventionWarning"]
+__all__ = [
+    "FORMATS",
+    "SHADER_FORMATS",
+    "SUFFIX_FORMATS",
+    "export",
+    "format_for_path",
+    "ExportWarning",
+    "UnverifiedConventionWarning",
+]
 
 #: name -> one-line description
 FORMATS: dict[str, str] = {
@@ -43,6 +51,45 @@ FORMATS: dict[str, str] = {
 
 #: Formats that accept a ``frame`` (the others are in their engine's own frame).
 SHADER_FORMATS = ("glsl", "hlsl", "json")
+
+
+#: File suffix -> the one format written under it (``export -o probe.gltf``).  A ``.json``
+#: may be three, babylon, unity, unreal or json, so it names no format.
+SUFFIX_FORMATS: dict[str, str] = {
+    ".gltf": "gltf",
+    ".txt": "filament",  # cmgen's sh.txt
+    ".glsl": "glsl",
+    ".frag": "glsl",
+    ".vert": "glsl",
+    ".hlsl": "hlsl",
+    ".hlsli": "hlsl",
+    ".fx": "hlsl",
+}
+
+
+def format_for_path(path: str) -> str:
+    """The export format an output path names by its suffix (:data:`SUFFIX_FORMATS`).
+
+    Raises :class:`~shbake.errors.UsageError` when the suffix names none (stdout, ``.json``,
+    anything else), saying which formats the file could be.
+    """
+    import os
+
+    suffix = os.path.splitext(str(path))[1].lower()
+    if path == "-":
+        raise UsageError("give --format (stdout has no suffix to infer it from)")
+    if suffix in SUFFIX_FORMATS:
+        return SUFFIX_FORMATS[suffix]
+    if suffix == ".glb":
+        raise UsageError(f"{path}: binary glTF is not written; name it .gltf (--format gltf)")
+    json_formats = [f for f in FORMATS if f not in SUFFIX_FORMATS.values() and f != "godot"]
+    if suffix == ".json":
+        raise UsageError(f"{path}: a .json file may be {', '.join(json_formats)}: give --format")
+    known = ", ".join(sorted(SUFFIX_FORMATS))
+    raise UsageError(
+        f"{path}: the suffix {suffix or '(none)'} names no format (known: {known}; "
+        f".json is {', '.join(json_formats)}): give --format"
+    )
 
 
 def export(cs, fmt: str, *, frame: str | None = None, model: str = "sh") -> str:
