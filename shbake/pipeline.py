@@ -76,13 +76,13 @@ class ProjectResult:
         chosen = ""
         pred = res.coeffs.extra.get("prediction")
         if pred is not None:
-            bound = pred["predicted"][str(res.coeffs.order)]
             ok = "within" if pred["met"] else "NOT within"
             tol = 100 * pred["tolerance"]
-            if "measured" in pred:
+            if "measured" in pred:  # orders up to 16, where the bound (to 9) was not enough
                 got = pred["measured"][str(res.coeffs.order)]
                 chosen = f" (auto: measured error {100 * got:.3g}%, {ok} {tol:.3g}%)"
             else:
+                bound = pred["predicted"][str(res.coeffs.order)]
                 chosen = f" (auto: predicted error ≤ {100 * bound:.3g}%, {ok} {tol:.3g}%)"
         rs = res.coeffs.extra.get("resolution")
         if rs is not None:

@@ -28,6 +28,24 @@ def test_measured_choice_is_the_smallest_order_within():
     v = verify(SKY, res.coeffs)["coefficients"]["relative_rms_error"]
     assert abs(v - measured[n]) < 1e-9 * max(v, 1e-12) + 1e-12
     assert pred["met"] is True
+    # the summary names the measured figure (it once looked up a bound, known to order 9 only)
+    line = res.summary(SKY)
+    assert f"order {n} (auto: measured error {100 * measured[n]:.3g}%, within 2.5%)" in line
+
+
+def test_cli_auto_beyond_the_bound_exits_0_with_the_miss_a_warning(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "c.json"
+    r = subprocess.run(
+        [sys.executable, "-m", "shbake", "project", SKY, "--order", "auto", "-q", "-o", str(out)],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "internal error" not in r.stderr and "shbake: warning:" in r.stderr  # -q keeps it
+    assert json.loads(out.read_text())["order"] == 16
 
 
 def test_a_real_miss_warns_and_strict_exits_6():
