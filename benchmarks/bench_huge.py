@@ -28,6 +28,11 @@ wrapper that runs only it, its time the wrapper's wall clock.
 3. ``verify`` read in blocks equals the whole-map path: the figures of both
    (the API with ``memory_limit``, which the CLI does not take) on the 4096
    map, and with ``--whole`` on the huge one.
+4. ``report`` read in blocks equals the whole-map study: ``shbake.report.study``
+   with a 64G and a 64M ``memory_limit`` on the 4096 map (``--whole``: also a 64G
+   study of the huge map against the default-budget one), every error figure,
+   prediction and light of report.json compared, with both peak RSS and times
+   (``--skip report-equal`` leaves it out).
 """
 
 from __future__ import annotations
@@ -65,6 +70,26 @@ r = verify(sys.argv[1], read_coeffs(sys.argv[2]), memory_limit=sys.argv[3])
 with open(sys.argv[4], "w") as f:
     json.dump(json_safe(r), f)
 """
+
+#: report through the API (the CLI has no --memory-limit): report.json in a folder
+_REPORT = r"""
+import sys
+from shbake.report import study, write_report
+r = study(sys.argv[1], repeats=int(sys.argv[4]), memory_limit=sys.argv[2])
+write_report(r, sys.argv[3])
+print(r.reading["mode"], file=sys.stderr)
+"""
+
+#: the figures of report.json compared by report_difference
+_REPORT_FIGURES = (
+    "relative_rms_error",
+    "relative_mean_error",
+    "relative_max_error",
+    "per_normal_max_relative_error",
+    "predicted",
+    "predicted_truncation",
+    "min_irradiance",
+)
 
 GIB = 1024.0  # MiB
 #: working directory of the children (the benchmark's folder, set in main)
@@ -144,6 +169,28 @@ def figures_difference(a: str, b: str) -> float:
             if v is not None and y[row][k] is not None and v != 0:
                 worst = max(worst, abs(v - y[row][k]) / abs(v))
     return worst
+
+
+def report_difference(a: str, b: str) -> tuple[float, str]:
+    """Largest relative difference of the figures of two report.json files (cells, light
+    cells, models), and where it is; the cells and their lights must be the same."""
+    with open(a) as f, open(b) as g:
+        x, y = json.load(f), json.load(g)
+    worst, where = 0.0, ""
+    for key in ("cells", "light_cells", "models"):
+        if len(x[key]) != len(y[key]):
+            return float("inf"), f"{key}: {len(x[key])} vs {len(y[key])}"
+        for p, q in zip(x[key], y[key], strict=True):
+            if p.get("lights", 0) != q.get("lights", 0):
+                return float("inf"), f"{key} {p.get('label')}: lights differ"
+            for k in _REPORT_FIGURES:
+                u, v = p.get(k), q.get(k)
+                if u is None or v is None or v == 0:
+                    continue
+                d = abs(u - v) / abs(v)
+                if d > worst:
+                    worst, where = d, f"{key} {p.get('label')} {k}"
+    return worst, where
 
 
 def status(res) -> str:
@@ -283,6 +330,23 @@ def verify_equal(path: str, coeffs: str, folder: str, tag: str, args) -> None:
         print(f"    in blocks vs whole: max relative difference of the figures {d:.2e}")
 
 
+def report_equal(path: str, folder: str, tag: str, args, limits=("64G", "64M")) -> None:
+    """Section 4: the report read in blocks against the whole-map study, through the API."""
+    out = {lim: os.path.join(folder, f"report_{tag}_{lim}") for lim in limits}
+    res = {}
+    for lim in limits:
+        res[lim] = run_python(
+            "-c", _REPORT, path, lim, out[lim], str(args.report_repeats), timeout=args.timeout
+        )
+        mode = res[lim][3].splitlines()[-1] if res[lim][0] == 0 and res[lim][3] else "?"
+        print(f"  report {tag} memory_limit {lim:<5} read {mode:<7} peak RSS {res[lim][1]:6.0f} "
+              f"MiB  {res[lim][2]:6.2f} s  {status(res[lim])}")  # fmt: skip
+    if all(r[0] == 0 for r in res.values()):
+        a, b = (os.path.join(out[lim], "report.json") for lim in limits)
+        d, where = report_difference(b, a)
+        print(f"    in blocks vs whole: max relative difference of the figures {d:.2e} ({where})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--size", type=int, default=16384, help="lat-long width (height = size/2)")
@@ -293,7 +357,7 @@ def main() -> None:
         "--skip",
         default="",
         help="comma list of parts to skip: projection (section 1), cube (the strip), "
-        "equal (section 3), or commands: " + ", ".join(COMMANDS),
+        "equal (section 3), report-equal (section 4), or commands: " + ", ".join(COMMANDS),
     )
     ap.add_argument("--report-repeats", type=int, default=1, help="report --repeats (default 1)")
     ap.add_argument("--before", default=None, help="a checkout to compare with (on PYTHONPATH)")
@@ -332,6 +396,11 @@ def main() -> None:
             c_big = os.path.join(folder, "c6.json")
             if args.whole and os.path.exists(c_big):
                 verify_equal(big, c_big, folder, f"{args.size}×{args.size // 2}", args)
+        if "report-equal" not in args.skip:
+            print("report in blocks vs the whole-map study:")
+            report_equal(small, folder, "4096×2048", args)
+            if args.whole:
+                report_equal(big, folder, f"{args.size}×{args.size // 2}", args, ("64G", "1G"))
     finally:
         if not args.keep:
             shutil.rmtree(folder, ignore_errors=True)

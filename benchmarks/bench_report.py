@@ -5,6 +5,7 @@ Plain script, from the repository root::
     python benchmarks/bench_report.py                  # report/ folders under /tmp
     python benchmarks/bench_report.py --out bench-out --repeats 7
     python benchmarks/bench_report.py --only sunset.exr courtyard.exr
+    python benchmarks/bench_report.py --memory-limit 64M   # every map read in blocks
 
 Runs the report's study (:func:`shbake.report.study`, what ``shbake report``
 runs) on ``assets/*.exr`` and on ``../shared/data/hdri/*.exr`` when present
@@ -21,6 +22,10 @@ Times are medians of ``--repeats`` round-robin runs, with numpy's BLAS
 limited to one thread (``--blas-threads``; 0 leaves it as it is), like the
 other benchmarks: on a loaded machine multi-threaded OpenBLAS stalls in the
 projection's matrix products.  The load average is printed with them.
+
+``--memory-limit`` is the study's budget (default 1G, as ``shbake report``): a
+lat-long map whose whole study would exceed it is read a block of rows at a
+time; the heading of each map says which way it was read.
 """
 
 from __future__ import annotations
@@ -53,6 +58,9 @@ def main(argv=None) -> int:
         "--blas-threads", type=int, default=1, help="BLAS threads while timing (0: as is)"
     )
     ap.add_argument("--only", nargs="*", default=None, help="file names to run, e.g. sunset.exr")
+    ap.add_argument(
+        "--memory-limit", default=None, help="the study's memory budget, e.g. 64M (default 1G)"
+    )
     args = ap.parse_args(argv)
 
     from shbake.report import _pct, pareto_table, study, write_report
@@ -67,7 +75,11 @@ def main(argv=None) -> int:
         name = os.path.splitext(os.path.basename(path))[0]
         t = time.perf_counter()
         rep = study(
-            path, normals=grid, repeats=args.repeats, blas_threads=args.blas_threads or None
+            path,
+            normals=grid,
+            repeats=args.repeats,
+            blas_threads=args.blas_threads or None,
+            memory_limit=args.memory_limit,
         )
         folder = os.path.join(out, name)
         write_report(rep, folder)
@@ -75,7 +87,8 @@ def main(argv=None) -> int:
         src = rep.source
         print(
             f"\n## {src['file']} ({src['width']}×{src['height']} {src['layout']}, "
-            f"{src['pixel_type']}), decode {rep.decode_s * 1e3:.1f} ms, "
+            f"{src['pixel_type']}, read {rep.reading['mode']}), "
+            f"decode {rep.decode_s * 1e3:.1f} ms, "
             f"truth {rep.truth['time_s']:.2f} s; study {time.perf_counter() - t:.1f} s; "
             f"load average {rep.machine.get('load_average')}\n"
         )

@@ -66,6 +66,34 @@ Bands ``l = 3, 5, 7`` have ``A_l = 0`` and add nothing to irradiance: orders
 measured again but listed as aliases with the lower order's error and time
 (:func:`shbake.core.truncation.irradiance_order`).
 
+Maps too large to study whole
+-----------------------------
+The study of a decoded map holds about :data:`WHOLE_PATH_FACTOR` times its
+decode (the planes, a re-read per round, the float64 pyramid, the truth's and
+the panel's float64 copies).  A lat-long map for which that would exceed the
+memory limit (``memory_limit``, 1 GiB by default) is never decoded: it is
+read a block of rows at a time (:func:`shbake.source.traverse`, the
+traversal ``project`` streams with), and each block is projected at every
+order as it arrives and downsampled exactly into the same rows of the next
+levels (:func:`shbake.core.resample.downsample_latlong_rows`, equal bit for
+bit to the whole plane's downsample) — the levels too large to hold are
+never held either; the first level that takes at most
+:data:`HELD_FRACTION` of the memory limit is collected whole and the
+coarser ones are made from it as for a decoded map (:class:`_Streamed`).
+The truth is summed block by block
+(:class:`~shbake.core.reference.LatLongRings`,
+:class:`~shbake.core.reference.LatLongBruteForce`, as ``verify`` does), the
+light extraction finds the bright texels in a second pass
+(:func:`shbake.core.lights.find_bright_texels_in_blocks`, as ``project
+--lights`` does on such a map) and the source panel is
+:func:`shbake.outputs.source_panel`.  Every figure equals the whole-map
+study's to rounding (tests/test_report_memory.py): the coefficients and the
+panel to the last bits, the truth to ~1e-15, the error figures — differences
+of near-equal irradiances — to ~1e-12 relative.  The times are those of a
+bake that reads the map in blocks (see :func:`_time_rounds_streamed`), and the
+report says that it was read so (``reading`` in report.json, a note on the
+pages).  Cube maps are always studied whole.
+
 :func:`write_report` writes ``index.html`` (self-contained: every picture
 embedded), ``index.md``, ``report.json``, ``pareto.png`` (speed against
 error with its Pareto front), ``models.png`` (stored numbers against error)
@@ -77,6 +105,7 @@ study is started.
 from __future__ import annotations
 
 import base64
+import dataclasses
 import html
 import json
 import math
@@ -89,25 +118,41 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from shbake.conventions import MAX_ORDER, MIN_ORDER, REC709_CHROMATICITIES
+from shbake.conventions import DEFAULT_MEMORY_LIMIT, MAX_ORDER, MIN_ORDER, REC709_CHROMATICITIES
 from shbake.core import layouts
 from shbake.core import projection as _projection
 from shbake.core.colorimetry import luminance_weights as colorimetry_luminance
-from shbake.core.lights import choose_lights, lights_irradiance, stored_numbers
+from shbake.core.lights import (
+    DEFAULT_THRESHOLD_FACTORS,
+    choose_lights,
+    find_bright_texels_in_blocks,
+    lights_irradiance,
+    stored_numbers,
+)
 from shbake.core.lobe import cosine_lobe_factors, radiance_to_irradiance
 from shbake.core.models import reconstruct_directions, reconstruct_latlong
+from shbake.core.projection import LatLongProjector
 from shbake.core.reference import (
+    LatLongBruteForce,
+    LatLongRings,
     irradiance_error,
     map_irradiance,
     normal_grid,
+    rings_apply,
 )
-from shbake.core.resample import can_downsample, downsample_cube_faces, downsample_latlong
+from shbake.core.resample import (
+    can_downsample,
+    downsample_cube_faces,
+    downsample_latlong,
+    downsample_latlong_rows,
+)
 from shbake.core.truncation import irradiance_order, predict_irradiance_error
 from shbake.errors import NumericalError, OutputError, UsageError
 from shbake.io.atomic import atomic_path, write_text_atomic
 from shbake.io.images import read_image
-from shbake.settings import ReadOptions
-from shbake.source import open_envmap
+from shbake.outputs import source_panel
+from shbake.settings import PixelPolicy, ReadOptions, parse_byte_size
+from shbake.source import EnvMap, open_envmap, row_blocks, traverse
 
 __all__ = [
     "SCHEMA",
@@ -177,6 +222,17 @@ _LIGHTS_PROJECT_ORDER = 16
 
 SH = "sh"
 SH_LIGHTS = "sh+lights"
+
+#: Peak memory of the study of a decoded map in units of its decode: the decoded planes,
+#: the re-read of every timing round, the float64 pyramid, the truth's stacked float64 copy
+#: and its spectra, the panel's float64 copy — measured 6.6× (790 MiB peak RSS, 96 MiB
+#: decoded) on a 4096×2048 float RGB map and 7.9× (11.8 GiB) on a 16384×8192 one.  A
+#: lat-long map whose study would exceed the memory limit is read in blocks.
+WHOLE_PATH_FACTOR = 8
+
+#: A level of a map read in blocks is held whole (float64 planes) when it takes at most this
+#: fraction of the memory limit; the finer levels are streamed (never held).
+HELD_FRACTION = 1 / 8
 
 
 # --------------------------------------------------------------------------- data
@@ -260,6 +316,7 @@ class Report:
     light_cells: list[Cell] = field(default_factory=list)  # SH + lights, full resolution
     models: list[dict] = field(default_factory=list)  # stored numbers against error
     time_noise: dict = field(default_factory=lambda: dict(TIME_NOISE))
+    reading: dict = field(default_factory=dict)  # how the map was read (whole or in blocks)
     # arrays for the pictures (not in report.json)
     truth_values: np.ndarray | None = field(default=None, repr=False)
     irradiance_coeffs: dict = field(default_factory=dict, repr=False)  # (order, level) -> E_lm
@@ -310,6 +367,7 @@ class Report:
             "min_height": self.min_height,
             "orders": self.orders,
             "levels": self.levels,
+            "reading": self.reading,
             "decode_s": self.decode_s,
             "truth": self.truth,
             "machine": self.machine,
@@ -537,18 +595,48 @@ class _Map:
 
     def moments(self, weights) -> tuple[float, float]:
         """``(∫ Y² dω, ∫ |Y| dω)`` of the luminance."""
-        y = sum(w * p.astype(np.float64) for w, p in zip(weights, self.planes, strict=True))
-        return float(np.sum(y * y * self.omega)), float(np.sum(np.abs(y) * self.omega))
+        return _luminance_moments(self.planes, weights, self.omega)
 
     def truth(self, nw: int, nh: int) -> tuple[np.ndarray, str]:
         img = np.stack([p.astype(np.float64) for p in self.planes], axis=-1)
         truth, method = map_irradiance(img, self.layout, nw, nh)
-        return truth, {
-            "ring-fft": "brute_force_irradiance_latlong_rings (exact sum by ring FFTs)",
-            "direct": "brute_force_irradiance_latlong (direct sum)"
-            if self.layout == layouts.LATLONG
-            else "brute_force_irradiance_cube (direct sum, exact texel solid angles)",
-        }[method]
+        return truth, _truth_method(method, self.layout)
+
+
+def _truth_method(method: str, layout: str) -> str:
+    """The report's name of a truth of :func:`~shbake.core.reference.map_irradiance`
+    (``ring-fft`` or ``direct``), whether summed whole or block by block."""
+    if method == "ring-fft":
+        return _TRUTH_METHODS["ring-fft"]
+    return _TRUTH_METHODS["direct-latlong" if layout == layouts.LATLONG else "direct-cube"]
+
+
+#: float64 values per chunk of :func:`_luminance_moments` (8 MiB temporaries).
+_MOMENT_VALUES = 1 << 20
+
+
+def _luminance_moments(planes, weights, omega) -> tuple[float, float]:
+    """``(Σ Y² ΔΩ, Σ |Y| ΔΩ)`` over texels: ``(∫ Y² dω, ∫ |Y| dω)`` of a texel-constant map.
+
+    ``planes``: ``C`` planes with rows on axis -2 (lat-long ``(r, W)``, cube
+    faces ``(6, s, s)``); ``Y = Σ_c w_c L_c`` in float64 with ``weights``
+    ``w_c``; ``omega``: the texels' solid angles, broadcastable to a plane,
+    rows on its axis -2 too (a lat-long block's ``(r, 1)`` row solid angles,
+    cube faces' ``(1, s, s)``).  Summed a chunk of rows at a time, so the
+    temporaries stay small whatever the block; sums of blocks add up to the
+    whole map's to rounding.
+    """
+    rows = planes[0].shape[-2]
+    per_row = max(1, planes[0].size // max(1, rows))
+    step = max(1, _MOMENT_VALUES // per_row)
+    e2 = a1 = 0.0
+    for i0 in range(0, rows, step):
+        sl = (..., slice(i0, i0 + step), slice(None))
+        y = sum(w * p[sl].astype(np.float64) for w, p in zip(weights, planes, strict=True))
+        om = omega[sl]
+        e2 += float(np.sum(y * y * om))
+        a1 += float(np.sum(np.abs(y) * om))
+    return e2, a1
 
 
 def _relative_mean_error(e_sh, e_true, w, lum) -> float:
@@ -591,8 +679,10 @@ def _predictions(
 # --------------------------------------------------------------------------- the study
 
 
-def _load(path: str, layout: str | None):
-    """The map of a study: ``(ImageData, layout, planes)``, lat-long planes or cube faces."""
+def _open(path: str, layout: str | None, memory_limit: int) -> EnvMap:
+    """The map of a study, opened: decoded (planes with the pixel checks), or, when it is a
+    lat-long map whose whole study would not fit ``memory_limit`` (:func:`_in_blocks`), left
+    on disk to be read a block of rows at a time (``streamed``)."""
     if "{face}" in path:
         raise UsageError(
             f"{path}: the report reads one image; assemble six face files into a cube strip "
@@ -600,17 +690,39 @@ def _load(path: str, layout: str | None):
         )
     if layout == "faces":
         raise UsageError(f"unknown layout {layout!r} for a report (one of {', '.join(_LAYOUTS)})")
+    read = ReadOptions(layout=layout, memory_limit=memory_limit)
+    env = open_envmap(path, read, PixelPolicy(), decode=False, hash_now=False)
+    if _in_blocks(env):
+        return dataclasses.replace(env, streamed=True)
+    env = dataclasses.replace(env, streamed=False)
     try:
-        env = open_envmap(path, ReadOptions(layout=layout), stream=False)
+        return env.load()
     except NumericalError:
-        raise NumericalError(
-            f"{path}: holds NaN or Inf texels; the report needs finite maps"
-        ) from None
+        env.close()
+        raise _nonfinite(path) from None
+    except BaseException:
+        env.close()
+        raise
+
+
+def _nonfinite(path: str) -> NumericalError:
+    return NumericalError(f"{path}: holds NaN or Inf texels; the report needs finite maps")
+
+
+def _in_blocks(env: EnvMap) -> bool:
+    """Whether the study reads ``env`` a block of rows at a time: a lat-long map whose whole
+    decode exceeds half the memory limit (``project`` streams it too), or whose whole study
+    (:data:`WHOLE_PATH_FACTOR` × its decode) would exceed the limit.  Cube maps are decoded."""
+    if env.layout != layouts.LATLONG:
+        return False
+    return env.streamed or env.header.whole_bytes * WHOLE_PATH_FACTOR > env.read.memory_limit
+
+
+def _planes(env: EnvMap) -> list[np.ndarray]:
+    """The decoded map's planes as the study takes them: lat-long planes or cube faces."""
     if env.layout == layouts.LATLONG:
-        planes = list(env.planes)
-    else:
-        planes = [layouts.split_cube(p, env.layout) for p in env.planes]
-    return env.header, env.layout, planes
+        return list(env.planes)
+    return [layouts.split_cube(p, env.layout) for p in env.planes]
 
 
 _LAYOUTS = [x for x in layouts.LAYOUTS if x != "faces"]
@@ -657,6 +769,7 @@ def study(
     blas_threads: int | None = None,
     lights: bool = True,
     progress=None,
+    memory_limit: int | str | None = None,
 ) -> Report:
     """Measure speed against irradiance error for every (order, resolution) of one map.
 
@@ -689,19 +802,32 @@ def study(
     progress : callable, optional
         Called with a short message at each stage, each timing round and
         each order.
+    memory_limit : int or str, optional
+        Memory budget in bytes or as ``"512M"``, ``"2G"`` (default 1 GiB, as
+        ``--memory-limit``): a lat-long map whose whole study would exceed it
+        is read a block of rows at a time (see the module docstring), with
+        the same figures to rounding.
 
     Returns
     -------
     Report
     """
+    limit = DEFAULT_MEMORY_LIMIT if memory_limit is None else memory_limit
+    try:
+        limit = parse_byte_size(limit)
+    except ValueError as e:
+        raise UsageError(f"memory limit: {e}") from None
+    args = (orders, normals, repeats, min_height, layout, margin, lights, progress, limit)
     with _blas_limit(blas_threads):
-        rep = _study(path, orders, normals, repeats, min_height, layout, margin, lights, progress)
+        rep = _study(path, *args)
     rep.machine["blas"] = blas_info()
     rep.machine["blas_threads_limit"] = blas_threads
     return rep
 
 
-def _study(path, orders, normals, repeats, min_height, layout, margin, lights, progress) -> Report:
+def _study(
+    path, orders, normals, repeats, min_height, layout, margin, lights, progress, memory_limit
+) -> Report:
     say = progress or (lambda msg: None)
     orders = sorted({int(n) for n in orders})
     if not orders or orders[0] < MIN_ORDER or orders[-1] > MAX_ORDER:
@@ -710,34 +836,99 @@ def _study(path, orders, normals, repeats, min_height, layout, margin, lights, p
     if nw < 1 or nh < 1:
         raise UsageError(f"the normal grid must be at least 1×1, got {nw}×{nh}")
     repeats = max(1, int(repeats))
-    img, lay, planes = _load(path, layout)
-    lum = luminance_weights(img.channels, img.chromaticities)
+    with _open(path, layout, memory_limit) as env:
+        return _study_map(env, path, orders, (nw, nh), repeats, min_height, margin, lights, say)
+
+
+def _study_map(env: EnvMap, path, orders, grid_size, repeats, min_height, margin, lights, say):
+    """:func:`study` of an opened map (decoded, or read in blocks when ``env.streamed``)."""
+    nw, nh = grid_size
+    lay = env.layout
+    lum = luminance_weights(env.channels, env.chromaticities)
     lw = np.asarray(lum["weights"])
-    nch = len(planes)
-    maps = _pyramid(planes, lay, min_height)
+    nch = len(env.channels)
     measured = sorted({irradiance_order(n) for n in orders})
     light_orders = measured if lights else []
     lum_lights = lw if nch == 3 else None
-    say(
-        f"{img.width}×{img.height} {lay}; resolutions "
-        + ", ".join(f"{m.width}×{m.height}" for m in maps)
-        + f"; {repeats} timing round(s) of decode, {len(maps) - 1} downsample(s), "
-        f"{len(maps) * len(measured)} projections"
-        + (f", light extraction for {len(light_orders)} order(s)" if light_orders else "")
-    )
-    timing = _time_rounds(path, maps, measured, repeats, light_orders, lay, lum_lights, say)
-    say(f"brute-force truth on {nw}×{nh} normals (every texel of the full map)")
-    t0 = time.perf_counter()
-    truth, truth_method = maps[0].truth(nw, nh)
-    truth_s = time.perf_counter() - t0
     nrm, wts = normal_grid(nw, nh)
-    if not float(np.sum(wts * (truth @ lw))) > 0:
-        raise NumericalError(f"{path}: the mean irradiance is not positive; no relative error")
-    say(f"predicted bounds (order-{max(max(orders), _PREDICT_ORDER)} projections, untimed)")
-    preds, preds_trunc, big_full = _all_predictions(maps, max(orders), lw, margin)
+    big = max(max(orders), _PREDICT_ORDER)
+    what = f"{len(measured)} projections per level" + (
+        f", light extraction for {len(light_orders)} order(s)" if light_orders else ""
+    )
+    if env.streamed:
+        st = _Streamed(env, min_height)
+        say(
+            f"{env.width}×{env.height} {lay}, read a block of rows at a time "
+            f"({_mib(env.header.whole_bytes)} decoded; its whole study would exceed the "
+            f"{_mib(env.read.memory_limit)} memory limit); resolutions "
+            + ", ".join(f"{lv.width}×{lv.height}" for lv in st.levels)
+            + " streamed"
+            + (
+                f", {st.held_size[0]}×{st.held_size[1]} and coarser held whole"
+                if st.held_size
+                else ""
+            )
+        )
+        say(
+            f"brute-force truth on {nw}×{nh} normals and order-{big} projections, "
+            "one pass over the file"
+        )
+        first = st.first_pass(nw, nh, nrm, big, lw)
+        truth, truth_method, truth_s = first["truth"], first["method"], first["truth_s"]
+        _check_mean(path, truth, wts, lw)
+        held = _pyramid(st.held, lay, min_height) if st.held is not None else []
+        levels = list(st.levels) + held
+        say(f"{repeats} timing round(s), each one pass over the file; {what}")
+        timing = _time_rounds_streamed(st, held, measured, repeats, light_orders, lum_lights, say)
+        big_full = first["big"][0]
+        big_lum = [b @ lw for b in first["big"]] + [m.project(big) @ lw for m in held]
+        moments = list(first["moments"]) + [m.moments(lw) for m in held]
+
+        def choose(coeffs, order):
+            return choose_lights(
+                None, coeffs, order, layout=lay, luminance=lum_lights, bright=timing.bright
+            )
+
+        def panel():
+            read = dataclasses.replace(env.read, layout=lay)
+            return source_panel(path, read, env.pixels, *_PANEL)[0]
+
+        reading = st.record(timing, held)
+    else:
+        planes = _planes(env)
+        maps = _pyramid(planes, lay, min_height)
+        levels = maps
+        say(
+            f"{env.width}×{env.height} {lay}; resolutions "
+            + ", ".join(f"{m.width}×{m.height}" for m in maps)
+            + f"; {repeats} timing round(s) of decode, {len(maps) - 1} downsample(s), "
+            f"{len(maps) * len(measured)} projections"
+            + (f", light extraction for {len(light_orders)} order(s)" if light_orders else "")
+        )
+        timing = _time_rounds(path, maps, measured, repeats, light_orders, lay, lum_lights, say)
+        say(f"brute-force truth on {nw}×{nh} normals (every texel of the full map)")
+        t0 = time.perf_counter()
+        truth, truth_method = maps[0].truth(nw, nh)
+        truth_s = time.perf_counter() - t0
+        _check_mean(path, truth, wts, lw)
+        say(f"predicted bounds (order-{big} projections, untimed)")
+        big_full = maps[0].project(big)
+        big_lum = [big_full @ lw] + [m.project(big) @ lw for m in maps[1:]]
+        moments = [m.moments(lw) for m in maps]
+
+        def choose(coeffs, order):
+            return choose_lights(maps[0].planes, coeffs, order, layout=lay, luminance=lum_lights)
+
+        def panel():
+            return _panel(env.width, env.planes, lay)
+
+        reading = _whole_reading(env)
+    preds, preds_trunc = _bounds(big_lum, moments, levels[0].texel_h, margin)
     grid = (truth, nrm, wts, lw)
-    cells, coeffs_out = _measure(maps, orders, measured, timing, grid, preds, preds_trunc, lay, nch)
-    light_cells, light_values = _measure_lights(light_orders, timing, grid, lay, nch, maps[0])
+    cells, coeffs_out = _measure(
+        levels, orders, measured, timing, grid, preds, preds_trunc, lay, nch
+    )
+    light_cells, light_values = _measure_lights(light_orders, timing, grid, lay, nch, levels[0])
     for n in measured:
         say(_order_line(n, cells, light_cells))
     canon = [c for c in cells if c.alias_of is None]
@@ -746,8 +937,8 @@ def _study(path, orders, normals, repeats, min_height, layout, margin, lights, p
         _mark_front(light_cells, repeats, "pareto")
     _mark_front(canon + light_cells, repeats, "pareto_all")
     say("models: " + ", ".join(_MODEL_LABELS[k] for k in MODEL_NAMES) + ", with and without lights")
-    models = _models(big_full, cells, light_cells, timing, grid, nch, lum_lights, maps[0], lay)
-    levels = [
+    models = _models(big_full, cells, light_cells, timing, grid, nch, choose)
+    level_records = [
         {
             "level": k,
             "width": m.width,
@@ -756,17 +947,20 @@ def _study(path, orders, normals, repeats, min_height, layout, margin, lights, p
             "texel_angle_rad": m.texel_h,
             "downsample_step_s": float(timing.step_s[k]),
             "downsample_total_s": float(timing.cum_s[k]),
+            "streamed": isinstance(m, _StreamedLevel),
         }
-        for k, m in enumerate(maps)
+        for k, m in enumerate(levels)
     ]
+    if env.streamed:
+        say(f"the source panel ({_PANEL[0]}×{_PANEL[1]}), one pass over the file")
     return Report(
-        source=_source_record(path, img, lay),
+        source=_source_record(path, env),
         luminance=lum,
         normals=(nw, nh),
         repeats=repeats,
         min_height=min_height,
         orders=orders,
-        levels=levels,
+        levels=level_records,
         decode_s=timing.decode_s,
         truth={
             "method": truth_method,
@@ -777,14 +971,38 @@ def _study(path, orders, normals, repeats, min_height, layout, margin, lights, p
         cells=cells,
         machine=machine_info(),
         versions=library_versions(),
-        notes=_notes(repeats, lay, min_height, bool(light_cells)),
+        notes=_notes(repeats, lay, min_height, bool(light_cells), reading),
         light_cells=light_cells,
         models=models,
+        reading=reading,
         truth_values=truth,
         irradiance_coeffs=coeffs_out,
         light_values=light_values,
-        source_panel=_panel(img, planes, lay),
+        source_panel=panel(),
     )
+
+
+def _check_mean(path: str, truth: np.ndarray, wts: np.ndarray, lw: np.ndarray) -> None:
+    if not float(np.sum(wts * (truth @ lw))) > 0:
+        raise NumericalError(f"{path}: the mean irradiance is not positive; no relative error")
+
+
+def _mib(n: float) -> str:
+    """Bytes in binary units, 3 significant digits: ``1.5 MiB``, ``1 GiB``, ``64 KiB``."""
+    for unit, size in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{int(n)} B"
+
+
+#: Size of the source panel of the strip picture.
+_PANEL = (256, 128)
+
+_TRUTH_METHODS = {
+    "ring-fft": "brute_force_irradiance_latlong_rings (exact sum by ring FFTs)",
+    "direct-latlong": "brute_force_irradiance_latlong (direct sum)",
+    "direct-cube": "brute_force_irradiance_cube (direct sum, exact texel solid angles)",
+}
 
 
 _TRUTH_TEXT = {
@@ -831,6 +1049,8 @@ class _Timing:
     lights_project_s: float = 0.0  # median of the order-16 projection of --lights
     extract_s: dict = field(default_factory=dict)  # order -> median light extraction seconds
     choices: dict = field(default_factory=dict)  # order -> LightChoice
+    bright: object = None  # a map read in blocks: its BrightTexels (the last round's pass)
+    bright_pass_s: float = 0.0  # and the median seconds of that pass (in every extract_s)
 
 
 def _clear_lights_caches() -> None:
@@ -897,21 +1117,287 @@ def _time_rounds(
     )
 
 
-def _all_predictions(maps: list[_Map], top: int, lw: np.ndarray, margin: float):
-    """Predicted bounds per level and order, from projections of order 16 (untimed).
+# --------------------------------------------------------------------------- read in blocks
 
-    Also returns the full map's order-16 radiance coefficients (all channels).
+
+class _StreamedLevel:
+    """A lat-long level of a map read in blocks: its size and row solid angles, never its
+    texels (they exist a block of rows at a time, in :meth:`_Streamed.traverse`)."""
+
+    layout = layouts.LATLONG
+
+    def __init__(self, width: int, height: int):
+        self.width, self.height = int(width), int(height)
+        self.size = (self.width, self.height)
+        self.omega = layouts.latlong_row_solid_angles(self.width, self.height)
+        self.texel_h = math.pi / self.height
+
+
+def _projector(width: int, height: int, order: int, channels: int) -> LatLongProjector:
+    p = LatLongProjector(width, height, order)
+    p.reset(channels)
+    return p
+
+
+class _Streamed:
+    """The pyramid of a lat-long map read a block of rows at a time (``env.streamed``).
+
+    ``levels`` are the streamed levels: the full map and every 2×2 downsample
+    whose float64 planes would take more than :data:`HELD_FRACTION` of the
+    memory limit.  No streamed level is ever held: each pass over the file
+    (:meth:`traverse`, one :func:`shbake.source.traverse`) hands a block of
+    the full map's rows to a visitor, downsamples it exactly into the same
+    rows of the next level (:func:`~shbake.core.resample.downsample_latlong_rows`),
+    hands those on, and so on; the first level small enough to hold
+    (``held``, float64 planes, ``held_size``) is filled row block by row
+    block, and the coarser levels are made from it as for a decoded map.
+    Blocks are a multiple of ``align`` = 2^(downsample steps) full-map rows,
+    so each level's block is a whole number of coarse rows.
     """
-    big = max(top, _PREDICT_ORDER)
-    ref_h = maps[0].texel_h
-    big_full = maps[0].project(big)
-    big_lum = [big_full @ lw] + [m.project(big) @ lw for m in maps[1:]]
-    moments = [m.moments(lw) for m in maps]
+
+    def __init__(self, env: EnvMap, min_height: int):
+        self.env = env
+        self.width, self.height = env.width, env.height
+        self.channels = c = len(env.channels)
+        held_bytes = env.read.memory_limit * HELD_FRACTION
+        self.levels = [_StreamedLevel(env.width, env.height)]
+        self.held_size = None
+        while can_downsample(self.levels[-1].width, self.levels[-1].height, min_height):
+            w, h = self.levels[-1].width // 2, self.levels[-1].height // 2
+            if w * h * c * 8 <= held_bytes:
+                self.held_size = (w, h)
+                break
+            self.levels.append(_StreamedLevel(w, h))
+        self.align = 1 << (len(self.levels) - 1 + (self.held_size is not None))
+        self.held = None
+        if self.held_size is not None:
+            w, h = self.held_size
+            self.held = [np.zeros((h, w)) for _ in range(c)]
+        self.block_rows = 0  # the largest block of full-map rows a pass handed on
+
+    def traverse(self, visit, spent: dict) -> tuple[float, float]:
+        """One pass over the file: ``visit(k, first_row, planes)`` for every block of rows of
+        every streamed level ``k`` (level 0 in the file's pixel type, the others float64),
+        the held level's rows filled in.  The seconds of downsample step ``k`` (to level
+        ``k``) are added to ``spent[("down", k)]``.  Returns ``(seconds of the pass, seconds
+        in the kernel)``: the rest is reading and the pixel checks."""
+        levels, held = self.levels, self.held
+        inside = 0.0
+
+        def kernel(start, blocks):
+            nonlocal inside
+            t_in = time.perf_counter()
+            planes, y = blocks[0][1], start
+            self.block_rows = max(self.block_rows, planes[0].shape[0])
+            for k, lv in enumerate(levels):
+                visit(k, y, planes)
+                if k + 1 == len(levels) and held is None:
+                    break
+                t = time.perf_counter()
+                om = lv.omega[y : y + planes[0].shape[0]]
+                planes = [downsample_latlong_rows(p, om) for p in planes]
+                y //= 2
+                if k + 1 == len(levels):  # the held level's rows
+                    for dst, p in zip(held, planes, strict=True):
+                        dst[y : y + p.shape[0]] = p
+                spent[("down", k + 1)] = spent.get(("down", k + 1), 0.0) + (time.perf_counter() - t)
+            inside += time.perf_counter() - t_in
+
+        t0 = time.perf_counter()
+        try:
+            traverse(self.env, kernel, align=self.align)
+        except NumericalError:
+            raise _nonfinite(self.env.path) from None
+        return time.perf_counter() - t0, inside
+
+    def first_pass(self, nw: int, nh: int, normals, order: int, lw) -> dict:
+        """The untimed pass: the brute-force truth at the ``nw × nh`` normal grid (ring FFT
+        where it applies, else the direct sum, block by block), each streamed level's
+        order-``order`` radiance coefficients and luminance moments, and the held level.
+
+        Returns ``truth`` (N, C), ``method`` (the report's name), ``truth_s`` (seconds in
+        the truth), ``big`` (per streamed level, ``(order², C)``) and ``moments`` (per
+        streamed level, ``(∫ Y² dω, ∫ |Y| dω)``)."""
+        w, h, c = self.width, self.height, self.channels
+        if rings_apply(w, nw):
+            method, truth = "ring-fft", LatLongRings(w, h, nw, nh)
+        else:
+            method, truth = "direct", LatLongBruteForce(w, h, normals)
+        truth.reset(c)
+        projs = [_projector(lv.width, lv.height, order, c) for lv in self.levels]
+        moments = np.zeros((len(self.levels), 2))
+        truth_s = 0.0
+
+        def visit(k, y, planes):
+            nonlocal truth_s
+            if k == 0:
+                t = time.perf_counter()
+                truth.add_rows(y, planes)
+                truth_s += time.perf_counter() - t
+            projs[k].add_rows(y, planes)
+            om = self.levels[k].omega[y : y + planes[0].shape[0], None]
+            moments[k] += _luminance_moments(planes, lw, om)
+
+        self.traverse(visit, {})
+        t = time.perf_counter()
+        e = truth.result()
+        truth_s += time.perf_counter() - t
+        return {
+            "truth": e,
+            "method": _truth_method(method, layouts.LATLONG),
+            "truth_s": truth_s,
+            "big": [p.result() for p in projs],
+            "moments": [(float(a), float(b)) for a, b in moments],
+        }
+
+    def bright_texels(self, c16: np.ndarray, lum_lights):
+        """The bright texels and luminance moments of the map
+        (:func:`~shbake.core.lights.find_bright_texels_in_blocks`), by a second pass over
+        the rows (:func:`shbake.source.row_blocks`), above the lowest threshold that
+        :func:`~shbake.core.lights.choose_lights` scans with the coefficients ``c16``
+        (``min(DEFAULT_THRESHOLD_FACTORS)`` × the mean luminance radiance, a hair lower so
+        that rounding cannot leave the scan above it)."""
+        c = np.asarray(c16, dtype=np.float64)
+        lw = np.ones(1) if lum_lights is None else np.asarray(lum_lights, dtype=np.float64)
+        mean = float((c @ lw)[0]) / math.sqrt(4.0 * math.pi)
+        t = min(DEFAULT_THRESHOLD_FACTORS) * mean * (1.0 - 1e-9) if mean > 0 else 1.0
+        shape = (self.height, self.width)
+        return find_bright_texels_in_blocks(
+            row_blocks(self.env), shape, t, luminance=lum_lights, moments=True
+        )
+
+    def record(self, timing: _Timing, held: list[_Map]) -> dict:
+        """``reading`` of report.json (``held``: the levels held whole)."""
+        return {
+            "mode": "blocks",
+            "memory_limit": int(self.env.read.memory_limit),
+            "decode_bytes": int(self.env.header.whole_bytes),
+            "whole_path_factor": WHOLE_PATH_FACTOR,
+            "block_rows": int(self.block_rows),
+            "streamed_levels": [f"{x.width}×{x.height}" for x in self.levels],
+            "held_levels": [f"{m.width}×{m.height}" for m in held],
+            "held_fraction": HELD_FRACTION,
+            "passes_per_round": 2 if timing.bright is not None else 1,
+            "bright_pass_s": timing.bright_pass_s,
+            "description": "read a block of rows at a time (never decoded whole): the "
+            "streamed levels are projected and downsampled block by block, the first level "
+            "within held_fraction of memory_limit is held whole; the truth is summed block "
+            "by block, the lights' bright texels are found in a second pass",
+        }
+
+
+def _time_rounds_streamed(
+    st: _Streamed,
+    held: list[_Map],
+    measured: list[int],
+    repeats: int,
+    light_orders=(),
+    lum_lights=None,
+    say=None,
+) -> _Timing:
+    """:func:`_time_rounds` of a map read in blocks: each round is one pass over the file
+    (:meth:`_Streamed.traverse`) that projects every streamed level at every order (and the
+    full map at order 16 for the lights) and downsamples each block as it arrives, then the
+    held levels as a decoded map's, then the light extraction: a second pass for the bright
+    texels and one :func:`~shbake.core.lights.choose_lights` per order.
+
+    A cell's parts are those of a one-shot bake that reads the map so: ``decode`` the pass's
+    seconds outside the kernel (reading, the pixel checks), ``downsample`` each step's
+    seconds summed over the blocks, ``project`` the projector's construction (cold: the
+    weight tables cleared first), its row blocks and its result; ``extract`` the bright
+    pass plus the choice.
+    """
+    say = say or (lambda msg: None)
+    ns, c = len(st.levels), st.channels
+    nlev = ns + len(held)
+    t_dec, t_down = [], {k: [] for k in range(1, nlev)}
+    t_proj = {(n, k): [] for k in range(nlev) for n in measured}
+    t_p16, t_ext, t_bright = [], {n: [] for n in light_orders}, []
+    radiance, choices, bright = {}, {}, None
+    for r in range(repeats):
+        say(f"timing round {r + 1} of {repeats}")
+        spent: dict = {}
+        projs = {}
+        for k, lv in enumerate(st.levels):
+            for n in measured:
+                t, projs[(n, k)] = _timed(
+                    lambda lv=lv, n=n: _projector(lv.width, lv.height, n, c),
+                    _clear_projection_caches,
+                )
+                spent[("project", n, k)] = t
+        p16 = None
+        if light_orders:
+            t, p16 = _timed(
+                lambda: _projector(st.width, st.height, _LIGHTS_PROJECT_ORDER, c),
+                _clear_lights_caches,
+            )
+            spent["p16"] = t
+
+        def visit(k, y, planes, projs=projs, p16=p16, spent=spent):
+            for n in measured:
+                t = time.perf_counter()
+                projs[(n, k)].add_rows(y, planes)
+                spent[("project", n, k)] += time.perf_counter() - t
+            if k == 0 and p16 is not None:
+                t = time.perf_counter()
+                p16.add_rows(y, planes)
+                spent["p16"] += time.perf_counter() - t
+
+        wall, inside = st.traverse(visit, spent)
+        t_dec.append(wall - inside)
+        for k in range(1, ns + (st.held is not None)):
+            t_down[k].append(spent[("down", k)])
+        for (n, k), proj in projs.items():
+            t, radiance[(n, k)] = _timed(proj.result, _clear_projection_caches)
+            t_proj[(n, k)].append(spent[("project", n, k)] + t)
+        for k in range(ns + 1, nlev):
+            t_down[k].append(_timed(held[k - ns - 1].downsample)[0])
+        for k in range(ns, nlev):
+            for n in measured:
+                t, radiance[(n, k)] = _timed(
+                    lambda m=held[k - ns], n=n: m.project(n), _clear_projection_caches
+                )
+                t_proj[(n, k)].append(t)
+        if light_orders:
+            t, c16 = _timed(p16.result, _clear_projection_caches)
+            t_p16.append(spent["p16"] + t)
+            t_b, bright = _timed(
+                lambda c16=c16: st.bright_texels(c16, lum_lights), _clear_lights_caches
+            )
+            t_bright.append(t_b)
+            for n in light_orders:
+                t, choices[n] = _timed(
+                    lambda n=n, c16=c16, b=bright: choose_lights(
+                        None, c16, n, layout=layouts.LATLONG, luminance=lum_lights, bright=b
+                    ),
+                    _clear_lights_caches,
+                )
+                t_ext[n].append(t_b + t)
+    step_s = [0.0] + [statistics.median(t_down[k]) for k in range(1, nlev)]
+    return _Timing(
+        decode_s=statistics.median(t_dec),
+        step_s=step_s,
+        cum_s=[float(v) for v in np.cumsum(step_s)],
+        project_s={key: statistics.median(ts) for key, ts in t_proj.items()},
+        radiance=radiance,
+        rounds={"decode": t_dec, "down": t_down, "project": t_proj, "p16": t_p16, "extract": t_ext},
+        lights_project_s=statistics.median(t_p16) if t_p16 else 0.0,
+        extract_s={n: statistics.median(ts) for n, ts in t_ext.items()},
+        choices=choices,
+        bright=bright,
+        bright_pass_s=statistics.median(t_bright) if t_bright else 0.0,
+    )
+
+
+def _bounds(big_lum: list, moments: list, ref_h: float, margin: float):
+    """Predicted bounds per level and order (:func:`_predictions`) and each level's own
+    truncation bound, from the levels' order-16 luminance coefficients ``big_lum`` and
+    luminance moments ``(∫ Y² dω, ∫ |Y| dω)``; ``ref_h`` is the full map's texel size."""
     full_bound = predict_irradiance_error(
         big_lum[0], energy=moments[0][0], abs_power=moments[0][1], margin=margin, reference_h=ref_h
     )
     preds, preds_trunc = [], []
-    for k in range(len(maps)):
+    for k in range(len(big_lum)):
         preds.append(_predictions(big_lum[0], big_lum[k], full_bound, ref_h, margin))
         preds_trunc.append(
             predict_irradiance_error(
@@ -922,7 +1408,7 @@ def _all_predictions(maps: list[_Map], top: int, lw: np.ndarray, margin: float):
                 reference_h=ref_h,
             )
         )
-    return preds, preds_trunc, big_full
+    return preds, preds_trunc
 
 
 def _errors(e, truth, wts, lw) -> dict:
@@ -1039,7 +1525,7 @@ def _measure_lights(light_orders, timing: _Timing, truth_grid, lay, nch, full):
     return out, values
 
 
-def _models(big_full, cells, light_cells, timing: _Timing, truth_grid, nch, lum_lights, full, lay):
+def _models(big_full, cells, light_cells, timing: _Timing, truth_grid, nch, choose):
     """Stored numbers against error: the few-number models and SH orders 3–9, ± lights.
 
     The models are fitted to the full map's order-16 radiance coefficients
@@ -1048,6 +1534,8 @@ def _models(big_full, cells, light_cells, timing: _Timing, truth_grid, nch, lum_
     coefficient more); where it picks none there, those it picks at the
     lowest measured order that has any (the sun a bake with lights would
     have), so the with-lights models show what a light adds to them.
+    ``choose(coeffs, order)`` is the study's :func:`~shbake.core.lights.choose_lights`
+    on the map (its planes, or the bright texels of a map read in blocks).
     """
     from shbake.core.models import MODELS
 
@@ -1098,7 +1586,7 @@ def _models(big_full, cells, light_cells, timing: _Timing, truth_grid, nch, lum_
     if light_cells:
         choice = timing.choices.get(2)
         if choice is None:
-            choice = choose_lights(full.planes, big_full, 2, layout=lay, luminance=lum_lights)
+            choice = choose(big_full, 2)
         from_order = 2
         if not choice.lights:
             with_lights = [c for c in light_cells if c.lights]
@@ -1131,36 +1619,60 @@ _ERROR_KEYS = (
 )
 
 
-def _panel(img, planes, lay: str) -> np.ndarray:
-    """The source as a 256×128 lat-long panel for the strip."""
+def _panel(width: int, image_planes, lay: str) -> np.ndarray:
+    """The source, decoded (the image's planes, strip or cross as in the file), as a
+    256×128 lat-long panel for the strip (a map read in blocks: :func:`source_panel`)."""
     if lay == layouts.LATLONG:
         from shbake.preview import resample_latlong
 
-        src = np.stack([p.astype(np.float64) for p in planes], axis=-1)
-        return resample_latlong(src, 256, 128) if img.width > 256 else src
+        src = np.stack([p.astype(np.float64) for p in image_planes], axis=-1)
+        return resample_latlong(src, *_PANEL) if width > _PANEL[0] else src
     from shbake.preview import to_latlong
 
-    return to_latlong(list(img.planes), lay, 256, 128)
+    return to_latlong(list(image_planes), lay, *_PANEL)
 
 
-def _source_record(path: str, img, lay: str) -> dict:
+def _source_record(path: str, env: EnvMap) -> dict:
+    """What the file is; ``negative_texels`` from the scan of the decode or of the blocks."""
+    h = env.header
     return {
         "path": os.path.abspath(path),
         "file": os.path.basename(path),
-        "width": img.width,
-        "height": img.height,
-        "layout": lay,
-        "channels": list(img.channels),
-        "pixel_type": img.pixel_type,
-        "chromaticities": list(img.chromaticities) if img.chromaticities else None,
-        "compression": img.attributes.get("compression"),
-        "file_size": int(img.file_size),
-        "negative_texels": int(sum(int(np.count_nonzero(p < 0)) for p in img.planes)),
+        "width": env.width,
+        "height": env.height,
+        "layout": env.layout,
+        "channels": list(env.channels),
+        "pixel_type": env.pixel_type,
+        "chromaticities": list(env.chromaticities) if env.chromaticities else None,
+        "compression": h.attributes.get("compression"),
+        "file_size": int(env.file_size),
+        "negative_texels": int(env.stats["negative_values"]),
     }
 
 
-def _notes(repeats: int, lay: str, min_height: int, lights: bool = False) -> list[str]:
-    notes = [
+def _whole_reading(env: EnvMap) -> dict:
+    """``reading`` of report.json for a decoded map."""
+    decode = int(getattr(env.header, "whole_bytes", 0) or sum(p.nbytes for p in env.planes))
+    limit = int(env.read.memory_limit)
+    rec = {
+        "mode": "whole",
+        "memory_limit": limit,
+        "decode_bytes": decode,
+        "whole_path_factor": WHOLE_PATH_FACTOR,
+        "description": "decoded whole: the study holds about whole_path_factor × decode_bytes",
+    }
+    if decode * WHOLE_PATH_FACTOR > limit:  # a cube map: never read in blocks
+        rec["over_memory_limit"] = True
+        rec["description"] += (
+            "; that exceeds memory_limit, but a cube map is not read in blocks by the report"
+        )
+    return rec
+
+
+def _notes(
+    repeats: int, lay: str, min_height: int, lights: bool = False, reading: dict | None = None
+) -> list[str]:
+    notes = _reading_notes(reading or {}) + [
         "Orders 4, 6 and 8 give the same irradiance as 3, 5 and 7: the bands l = 3, 5, 7 add "
         "nothing to irradiance (their cosine-lobe factors are 0). They are listed with the lower "
         "order's error and time, not measured again.",
@@ -1200,6 +1712,36 @@ def _notes(repeats: int, lay: str, min_height: int, lights: bool = False) -> lis
             "centres, so its coefficients, and the prediction built on them, are quadratures."
         )
     return notes
+
+
+def _reading_notes(reading: dict) -> list[str]:
+    """The notes that say how the map was read (first: they qualify every time)."""
+    if reading.get("mode") == "blocks":
+        streamed = ", ".join(reading["streamed_levels"])
+        held = reading.get("held_levels") or []
+        kept = f"; {', '.join(held)} were held whole and made as for a decoded map" if held else ""
+        return [
+            "This map was read a block of rows at a time, never decoded whole: its decode "
+            f"({_mib(reading['decode_bytes'])}) times {reading['whole_path_factor']}, what a "
+            f"whole-map study holds, exceeds the memory limit "
+            f"({_mib(reading['memory_limit'])}). Blocks of {reading['block_rows']} rows were "
+            f"projected at every order as they were read and downsampled exactly into the "
+            f"same rows of the coarser levels ({streamed} streamed{kept}). Times are those "
+            "of a bake that reads the map so: decode = each pass's reading with its pixel "
+            "checks, downsample and projection summed over the blocks; an SH + lights cell's "
+            "extraction includes a second pass over the file for the bright texels, as "
+            "`project --lights auto` does on such a map. The truth is the same brute-force "
+            "sum, accumulated block by block; every figure equals the whole-map study's to "
+            "rounding."
+        ]
+    if reading.get("over_memory_limit"):
+        return [
+            "This cube map was decoded whole although its study (about "
+            f"{reading['whole_path_factor']} × its {_mib(reading['decode_bytes'])} decode) "
+            f"exceeds the memory limit ({_mib(reading['memory_limit'])}): the report reads "
+            "only lat-long maps in blocks."
+        ]
+    return []
 
 
 # --------------------------------------------------------------------------- output
@@ -1473,7 +2015,13 @@ def _blocks(report: Report) -> list[tuple]:
             f"Resolutions ({unit}): {lv}: the full map and energy-exact 2×2 box downsamples "
             f"while it stays ≥ {report.min_height} px high"
             + (f" (faces ≥ {max(1, report.min_height // 2)} px)" if unit == "faces" else "")
-            + ".",
+            + "."
+            + (
+                " The map was read a block of rows at a time, never decoded whole (its whole "
+                "study would exceed the memory limit): see the notes."
+                if report.reading.get("mode") == "blocks"
+                else ""
+            ),
         ),
         ("h2", "At a glance"),
         ("ul", _glance(report)),

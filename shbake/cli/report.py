@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from shbake.cli.common import Progress, say
-from shbake.cli.options import SettingType
+from shbake.cli.options import SettingType, setting_option
 from shbake.conventions import LAYOUTS
 from shbake.settings import parse_grid, parse_orders
 
@@ -72,10 +72,12 @@ _GRID = SettingType(parse_grid, "grid")
     help="Do not study --lights auto (by default each order also gets an 'order n + k "
     "lights' row at full resolution, and the few-number models are studied with lights).",
 )
+@setting_option("memory_limit")
 @click.option("-q", "--quiet", is_flag=True, help="No progress or summary on stderr.")
 def report(
-    input_path, folder, orders, normals, repeats, min_height, layout, blas_threads, lights, quiet
-):
+    input_path, folder, orders, normals, repeats, min_height, layout, blas_threads, lights,
+    memory_limit, quiet,
+):  # fmt: skip
     """Measure speed against irradiance error for INPUT, for every order and resolution.
 
     For orders 1..9 and the full map plus its energy-exact 2x2 downsamples,
@@ -105,6 +107,7 @@ def report(
         blas_threads=blas_threads,
         lights=lights,
         progress=show,
+        memory_limit=memory_limit,
     )
     if show is not None:
         show("writing the report")
