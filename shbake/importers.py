@@ -73,6 +73,7 @@ __all__ = [
     "ImportNoteWarning",
     "default_frame",
     "describe_foreign",
+    "describe_unknown",
     "detect_format",
     "import_bytes",
     "import_file",
@@ -295,6 +296,12 @@ def describe_foreign(d) -> str | None:
     an error path rather than at import time.  Use as
     ``f"{where}: not a shbake coefficients file: {desc}"``.
     """
+    if isinstance(d, str):  # text that is not JSON: a cmgen sh.txt?
+        try:
+            _read_filament(d, "")
+        except Exception:  # noqa: BLE001 - not one: nothing to say
+            return None
+        return f"looks like a Filament cmgen sh.txt; {_IMPORT_HINT}"
     try:
         fmt, what, why = _classify(d)
     except Exception:  # noqa: BLE001 - a description must never fail the error it describes
@@ -302,6 +309,15 @@ def describe_foreign(d) -> str | None:
     if what is None:
         return None
     return f"looks like {what}; {_IMPORT_HINT if fmt else why}"
+
+
+def describe_unknown(d) -> str:
+    """What an unrecognised JSON value holds, for ``not a shbake coefficients file: ...``
+    (:func:`describe_foreign` returned ``None``): its keys, and where to look next."""
+    return (
+        f'{_looks(d)}, no "schema": "shbake.coeffs/1" (`shbake import --help` lists the '
+        "engines' files it converts)"
+    )
 
 
 def _looks(d) -> str:

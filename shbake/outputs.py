@@ -119,7 +119,13 @@ def project_outputs(
     again as it was read (its settings) for the preview and for verify.
     Adds a ``verify`` section to ``res.coeffs`` when ``verify``.
     """
-    from shbake.render import remedies_for, render_map, ringing_record, ringing_report
+    from shbake.render import (
+        check_pixel_range,
+        remedies_for,
+        render_map,
+        ringing_record,
+        ringing_report,
+    )
 
     cs = res.coeffs
     out = ProjectOutputs()
@@ -131,6 +137,7 @@ def project_outputs(
         spec = map_size_for(res.layout, map_size)
         kw = {"quantity": quantity, **_size_kwargs(spec)}
         pixels, _ = render_map(cs, **kw)
+        check_pixel_range(irradiance_map, pixels, half)  # before coeffs.json is written
         out.map = (irradiance_map, {"cs": cs, "half": half, **kw}, pixels)
     if preview is not None or verify:
         from shbake.preview import to_latlong

@@ -383,19 +383,7 @@ def write_exr(
         a = a[:, :, None]
     if len(channels) != a.shape[2]:
         raise ValueError(f"{len(channels)} channel names for {a.shape[2]} channels")
-    if not np.all(np.isfinite(a)):
-        raise NumericalError(f"{path}: the rendered map holds non-finite values")
-    peak = float(np.max(np.abs(a))) if a.size else 0.0
-    if half and peak > HALF_MAX:
-        raise NumericalError(
-            f"{path}: values up to {peak:.6g} exceed the half-float range ({HALF_MAX:g}); "
-            "write float (drop --half)"
-        )
-    if peak > FLOAT_MAX:
-        raise NumericalError(
-            f"{path}: values up to {peak:.6g} exceed the float range ({FLOAT_MAX:.6g}); "
-            "the map cannot be written as EXR (scale the input down)"
-        )
+    check_pixel_range(path, a, half)
     dtype = np.float16 if half else np.float32
     header = {
         "compression": OpenEXR.ZIP_COMPRESSION,
@@ -419,6 +407,26 @@ def write_exr(
         raise
     except OSError as e:
         raise OutputError(f"{path}: cannot write ({e.strerror or e})") from None
+
+
+def check_pixel_range(path: str, pixels, half: bool = False) -> None:
+    """Raise :class:`NumericalError` unless ``pixels`` are finite and fit the EXR pixel type
+    (half: 65504, float: 3.4e38): what :func:`write_exr` checks, callable before any output
+    of a command is written.  The advice names a pixel type that holds the values, if any."""
+    a = np.asarray(pixels)
+    if not np.all(np.isfinite(a)):
+        raise NumericalError(f"{path}: the rendered map holds non-finite values")
+    peak = float(np.max(np.abs(a))) if a.size else 0.0
+    if peak > FLOAT_MAX:  # beyond half's range too: "drop --half" would not help
+        raise NumericalError(
+            f"{path}: values up to {peak:.6g} exceed the float range ({FLOAT_MAX:.6g}); "
+            "the map cannot be written as EXR (scale the input down)"
+        )
+    if half and peak > HALF_MAX:
+        raise NumericalError(
+            f"{path}: values up to {peak:.6g} exceed the half-float range ({HALF_MAX:g}); "
+            "write float (drop --half): it holds them"
+        )
 
 
 def map_attributes(

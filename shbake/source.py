@@ -144,6 +144,7 @@ def open_envmap(
     *,
     decode: bool = True,
     layout_if_fits: str | None = None,
+    recorded_size: tuple[int, int] | None = None,
     level: int | None = None,
     stream: bool | None = None,
     hash_now: bool = True,
@@ -164,6 +165,10 @@ def open_envmap(
     layout_if_fits : str, optional
         A layout to use when ``read.layout`` is unset and the image's shape
         fits it (e.g. the layout a coeffs.json recorded), else detection.
+    recorded_size : (width, height), optional
+        The size the coeffs.json recorded with ``layout_if_fits``: an image of
+        that size is read in that layout even if its shape alone would not
+        tell (a 1200×500 map projected as lat-long is verified as one).
     level : int, optional
         Read this resolution level instead of ``read.level``.
     stream : bool, optional
@@ -198,7 +203,8 @@ def open_envmap(
         _check_ldr(path, reader, pixels)
         layout = read.layout
         if layout is None and layout_if_fits in LAYOUTS and layout_if_fits != "faces":
-            if fits(layout_if_fits, reader.width, reader.height):
+            same = recorded_size == (reader.width, reader.height)  # the map it was projected as
+            if same or fits(layout_if_fits, reader.width, reader.height):
                 layout = layout_if_fits
         layout = resolve_layout(path, reader.width, reader.height, reader.envmap, layout)
     except BaseException:

@@ -111,9 +111,9 @@ def open_for(
     ``read`` and ``pixels`` default to what ``cs.settings`` records (layer,
     part, level, non-finite and negative policies), with ``overrides`` (read
     options by name, e.g. ``layer="diffuse"``, ``memory_limit="256M"``;
-    ``None`` values are ignored) applied; the recorded layout is used when the
-    image's shape fits it (it may have been given ``--layout``), else the
-    layout is detected.  ``image`` may be an opened
+    ``None`` values are ignored) applied; the recorded layout (``--layout``,
+    else the one projected) is used when the image has the recorded size or
+    its shape fits it, else the layout is detected.  ``image`` may be an opened
     :class:`~shbake.source.EnvMap` already.  The map is decoded unless
     ``decode=False`` or it is streamed (``EnvMap.streamed``: its whole decode
     would take more than half of the memory limit), which :func:`verify` reads
@@ -123,13 +123,16 @@ def open_for(
         return image.load() if decode else image
     rec = BakeSettings.from_record(cs.settings, strict=False)
     given = {k: v for k, v in overrides.items() if v is not None}
-    recorded_layout = rec.read.layout
+    src = cs.source if isinstance(cs.source, dict) else {}
+    recorded_layout = rec.read.layout or src.get("layout")  # given, else as projected
+    size = (src.get("width"), src.get("height"))
     rec = rec.replace(**{"layout": None, **given})
     return open_envmap(
         str(image),
         read or rec.read,
         pixels or rec.pixels,
         layout_if_fits=recorded_layout,
+        recorded_size=size if src.get("layout") == recorded_layout else None,
         decode=decode,
     )
 

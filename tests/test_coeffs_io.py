@@ -98,3 +98,37 @@ def test_known_sections_are_checked(tmp_path):
 def test_missing_file_message(tmp_path):
     with pytest.raises(InputError, match="no such file"):
         read_coeffs(str(tmp_path / "nope.json"))
+
+
+def _cli(*args):
+    import subprocess
+    import sys
+
+    return subprocess.run(
+        [sys.executable, "-m", "shbake", *args], capture_output=True, text=True, check=False
+    )
+
+
+def test_other_tools_files_given_for_a_coeffs_json_say_what_they_are(tmp_path):
+    """A cmgen sh.txt, an unknown JSON and plain text given to render-irradiance: one line,
+    exit 3, saying what the file looks like and where to go (shbake import)."""
+    c = tmp_path / "c.json"
+    write_coeffs(make(3), str(c))
+    sh = tmp_path / "sh.txt"
+    assert _cli("export", str(c), "-f", "filament", "-o", str(sh), "-q").returncode == 0
+    other = tmp_path / "o.json"
+    other.write_text('{"foo": 1, "bar": [1, 2]}')
+    text = tmp_path / "t.txt"
+    text.write_text("hello\n")
+    want = {
+        sh: "sh.txt: not a shbake coefficients file: looks like a Filament cmgen sh.txt; "
+        "convert it with `shbake import FILE -o coeffs.json`",
+        other: "o.json: not a shbake coefficients file: a JSON object with keys 'foo', 'bar', "
+        'no "schema": "shbake.coeffs/1"',
+        text: "t.txt: not valid JSON (Expecting value at line 1, column 1)",
+    }
+    for path, says in want.items():
+        r = _cli("render-irradiance", str(path), "-o", str(tmp_path / "r.exr"))
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 3 and len(lines) == 1 and says in lines[0], r.stderr
+        assert not (tmp_path / "r.exr").exists()

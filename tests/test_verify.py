@@ -146,3 +146,19 @@ def test_progress_redraws_one_line_on_a_terminal_only(capsys, monkeypatch, tty):
     line = Progress("m.exr", redraw=lambda m: m.startswith("timing"))
     line("writing the report")
     assert capsys.readouterr().err == "m.exr: writing the report\n"
+
+
+def test_verify_reads_a_map_as_the_layout_it_was_projected_as(tmp_path):
+    """A 1200×500 map projected with --layout latlong (its shape alone names no layout):
+    verify reads it as lat-long from the file's record, with no --layout."""
+    p = tmp_path / "n.exr"
+    img = np.random.default_rng(1).random((500, 1200, 3)).astype(np.float32)
+    write_image(str(p), img)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the aspect warning
+        cs = project_file(str(p), 3, layout="latlong").coeffs
+        v = verify(str(p), cs, (24, 12))
+    assert v["layout"] == "latlong" and (v["width"], v["height"]) == (1200, 500)
+    assert v["sha256_match"] is True
+    # the recorded coefficients are the floor (no window): the two rows agree
+    assert v["coefficients"]["relative_rms_error"] == v["truncation_floor"]["relative_rms_error"]

@@ -94,11 +94,13 @@ def _described(e: ShbakeError) -> str:
     from shbake.io.coeffs import ForeignFileError
 
     if isinstance(e, ForeignFileError):
-        from shbake.importers import describe_foreign
+        from shbake.importers import describe_foreign, describe_unknown
 
         desc = describe_foreign(e.data)
         if desc:
             return f"{e.where}: not a shbake coefficients file: {desc}"
+        if isinstance(e.data, (dict, list)):
+            return f"{e.where}: not a shbake coefficients file: {describe_unknown(e.data)}"
     return str(e)
 
 

@@ -126,7 +126,7 @@ def _export(cs, fmt: str, frame: str | None, model: str) -> str:
                 f"--model {model} is written as {', '.join(MODEL_FORMATS)}; {key} holds SH only"
             )
         try:
-            return export_model(cs, model, key, frame or "shbake")
+            return _within_float32(export_model(cs, model, key, frame or "shbake"), key)
         except ShbakeError:
             raise  # e.g. a NumericalError (a value beyond float32) keeps its exit code
         except ValueError as e:
@@ -160,4 +160,43 @@ def _export(cs, fmt: str, frame: str | None, model: str) -> str:
             raise  # e.g. a NumericalError (a value beyond float32) keeps its exit code
         except ValueError as e:
             raise UsageError(str(e)) from None
-    return run(cs)
+    return _within_float32(run(cs), key)
+
+
+def _numbers(text: str):
+    """The numbers a written file holds: its JSON values (strings such as uuids skipped),
+    or, for a text format (Filament's sh.txt), every numeric token."""
+    import json
+    import re
+
+    try:
+        doc = json.loads(text, parse_constant=float)
+    except ValueError:
+        return [float(t) for t in re.findall(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?", text)]
+    out, stack = [], [doc]
+    while stack:
+        v = stack.pop()
+        if isinstance(v, dict):
+            stack.extend(v.values())
+        elif isinstance(v, list):
+            stack.extend(v)
+        elif isinstance(v, (int, float)) and not isinstance(v, bool):
+            out.append(float(v))
+    return out
+
+
+def _within_float32(text: str, key: str) -> str:
+    """``text`` unchanged, or :class:`~shbake.errors.NumericalError` when a number in it is
+    beyond float32's range: every engine uploads its coefficients as float32 (GPU uniforms,
+    ``Float32Array``), where such a value is Inf.  The shader formats check each literal as
+    they write it (:func:`shbake.export._common.fmt_float32`)."""
+    from shbake.errors import NumericalError
+    from shbake.export._common import FLOAT32_MAX
+
+    for x in _numbers(text):
+        if not abs(x) <= FLOAT32_MAX:
+            raise NumericalError(
+                f"{key}: a value {x:.6g} is beyond float32's range ({FLOAT32_MAX:.6g}), which "
+                "the engine loads it as (it would be Inf); scale the input down"
+            )
+    return text

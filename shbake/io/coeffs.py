@@ -51,8 +51,9 @@ _CORE_KEYS = ("schema", "order", "channels", "conventions", "radiance", "irradia
 
 
 class ForeignFileError(InputError):
-    """A JSON file that is not a coeffs.json; ``data`` is what it holds, so that a caller
-    (the command line) can say what it looks like (:func:`shbake.importers.describe_foreign`)."""
+    """A file that is not a coeffs.json; ``data`` is what it holds (the parsed JSON, or the
+    text when it is not JSON), so that a caller (the command line) can say what it looks like
+    (:func:`shbake.importers.describe_foreign`)."""
 
     def __init__(self, message: str, where: str, data):
         super().__init__(message)
@@ -360,8 +361,8 @@ def read_coeffs(path: str) -> CoeffSet:
     try:
         d = json.loads(text, parse_constant=no_constants)
     except json.JSONDecodeError as e:
-        raise InputError(
-            f"{where}: not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})"
+        raise ForeignFileError(  # the text: the command line may recognise another tool's file
+            f"{where}: not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})", where, text
         ) from None
     except RecursionError:
         raise InputError(f"{where}: not a coeffs.json (JSON nested too deeply)") from None
