@@ -732,9 +732,10 @@ def check_output_folder(folder: str) -> None:
     """Raise :class:`~shbake.errors.OutputError` unless the report can be written to ``folder``.
 
     ``folder`` may exist (a writable folder) or not (its nearest existing
-    ancestor must be a writable folder, so it can be created).  Nothing is
-    created: the command calls this before the study, so a bad ``-o`` fails
-    at once instead of after minutes of work.
+    ancestor must be a writable folder, so it can be created), tried by
+    creating a temporary file there.  Nothing is left: the command calls
+    this before the study, so a bad ``-o`` fails at once instead of after
+    minutes of work.
     """
     if not folder:
         raise OutputError("no output folder given")
@@ -742,7 +743,7 @@ def check_output_folder(folder: str) -> None:
     if os.path.exists(path):
         if not os.path.isdir(path):
             raise OutputError(f"{folder}: exists and is not a folder")
-        if not os.access(path, os.W_OK | os.X_OK):
+        if not os.access(path, os.W_OK | os.X_OK) or not _can_create_in(path):
             raise OutputError(f"{folder}: the folder is not writable")
         return
     parent = path
@@ -753,8 +754,20 @@ def check_output_folder(folder: str) -> None:
         parent = up
     if not os.path.isdir(parent):
         raise OutputError(f"{folder}: cannot create the folder, {parent} is not a folder")
-    if not os.access(parent, os.W_OK | os.X_OK):
+    if not os.access(parent, os.W_OK | os.X_OK) or not _can_create_in(parent):
         raise OutputError(f"{folder}: cannot create the folder, {parent} is not writable")
+
+
+def _can_create_in(folder: str) -> bool:
+    """Whether a file can be created in ``folder``, tried (and removed at once): ``os.access``
+    alone says yes to root on a read-only or virtual file system such as /proc."""
+    import tempfile
+
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            return True
+    except OSError:
+        return False
 
 
 def study(

@@ -280,6 +280,14 @@ def test_output_path_that_is_a_file_is_refused(sky, tmp_path):
         check_output_folder(str(f / "below" / "it"))
     check_output_folder(str(tmp_path / "new" / "nested"))  # can be created: fine
     assert not (tmp_path / "new").exists()  # and nothing was created by checking
+    assert list(tmp_path.iterdir()) == [f]  # nor left by the trial file
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs Linux's /proc")
+def test_a_folder_no_file_can_be_created_in_is_refused_even_as_root():
+    # os.access says yes to root on /proc; creating a file there fails, as the report would
+    with pytest.raises(OutputError, match="/proc is not writable"):
+        check_output_folder("/proc/no-such-folder/report")
 
 
 def test_command_checks_the_folder_before_the_study(tmp_path, monkeypatch, capsys):
