@@ -739,7 +739,7 @@ def _read_filament(text: str, where: str) -> _Found:
         warnings.warn(
             f"{where}: cmgen ran with --no-mirror ('Skipped mirroring.'): the coefficients are "
             "in Filament's frame only if the map had the mirror baked in, else they are its "
-            "mirror image (x -> -x), which no --frame preset is",
+            "mirror image (x -> -x), which no --from-frame preset is",
             ImportNoteWarning,
             stacklevel=4,
         )
@@ -951,7 +951,7 @@ def _check_frame(frame: str | None):
     try:
         return frame_matrix(frame)
     except ValueError as e:
-        raise UsageError(f"--frame: {e}") from None
+        raise UsageError(f"--from-frame: {e}") from None
 
 
 def _finish(found: _Found, raw: _Raw, frame: str | None):
@@ -966,7 +966,7 @@ def _finish(found: _Found, raw: _Raw, frame: str | None):
     if frame is not None and found.declared_frame and _frame_key(frame) != found.declared_frame:
         warnings.warn(
             f"{where}: shbake wrote this file in the {found.declared_frame!r} frame; read as "
-            f"{name!r} (--frame) instead",
+            f"{name!r} (--from-frame) instead",
             ImportNoteWarning,
             stacklevel=3,
         )
@@ -989,7 +989,7 @@ def _finish(found: _Found, raw: _Raw, frame: str | None):
         "size_bytes": raw.size,
         "format": found.fmt,
         "frame": name,
-        "frame_from": "--frame" if frame is not None else "format default",
+        "frame_from": "--from-frame" if frame is not None else "format default",
         "frame_matrix": m.tolist(),
         "import": found.note,
         **found.facts,

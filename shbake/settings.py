@@ -149,10 +149,10 @@ def parse_grid(value) -> tuple[int, int]:
 
 
 def parse_fraction(value) -> float:
-    """A positive fraction: ``0.01`` or ``"1%"``.
+    """A fraction of the mean, above 0 and below 1: ``0.01`` or ``"1%"``.
 
     A bare number of 1 or more is refused (``1`` would mean 100%: "did you mean
-    1%?"); a percentage may be anything positive (``"150%"``).
+    1%?"); a percentage of 100 or more (``"150%"``) is refused as what it is.
     """
     if isinstance(value, bool):
         raise ValueError(f"{value!r} is not a number (0.01) or a percentage (1%)")
@@ -167,7 +167,11 @@ def parse_fraction(value) -> float:
             raise ValueError(f"{value!r} is not a number (0.01) or a percentage (1%)") from None
     if not v > 0 or v != v or v == float("inf"):
         raise ValueError(f"{value!r} must be more than zero")
-    if v >= 1 and not percent:
+    if v >= 1 and percent:
+        raise ValueError(
+            f"a tolerance of {str(value).strip()} is 1 or more of the mean and must be below 100%"
+        )
+    if v >= 1:
         raise ValueError(
             f"{value!r} is a fraction of 1 or more ({100 * v:g}%): did you mean {value}%? "
             f"(write 0.01 or 1%)"
@@ -372,11 +376,22 @@ class Option:
         return self.spelling or "--" + self.name.replace("_", "-")
 
 
+#: What the windows are (``project --window``; ``render-irradiance --window`` adds its default).
+WINDOW_HELP = (
+    "Per-band window h_l against ringing, E_lm = h_l A_l L_lm (radiance stays raw): hann, "
+    "lanczos, gauss need --window-width; auto (= auto-hann) is the weakest window that makes "
+    "the irradiance non-negative everywhere; optimal is the closest non-negative irradiance "
+    "(not a band window)."
+)
+
 OPTIONS: tuple[Option, ...] = (
     Option(
         "order", "bake", 3, parse_order,
         "Bands 0..order-1 (order² coefficients); 3..6 is the usual range. 'auto': the "
-        "smallest order (1..9) whose predicted irradiance error is within --tolerance.",
+        "smallest order whose irradiance error is within --tolerance: predicted by an upper "
+        "bound for orders 1..9 and, where the bound cannot promise it, measured against brute "
+        "force (where that is fast) for every order up to 16; prediction.chosen_by in "
+        "coeffs.json says which.",
         kind="order",
     ),
     Option(
@@ -447,10 +462,7 @@ OPTIONS: tuple[Option, ...] = (
         "Convert RGB to this colour-science colourspace (e.g. ACEScg).",
     ),
     Option(
-        "window", "bake", "none", None,
-        "Per-band window h_l against ringing, E_lm = h_l A_l L_lm (radiance stays raw): "
-        "hann, lanczos, gauss need --window-width; auto (= auto-hann) is the weakest window "
-        "that makes the irradiance non-negative everywhere. Recorded in the window section.",
+        "window", "bake", "none", None, WINDOW_HELP + " Recorded in the window section.",
         kind="choice", choices=WINDOW_CHOICES,
     ),
     Option(
@@ -476,7 +488,10 @@ OPTIONS: tuple[Option, ...] = (
         "of N² faces (cube:N).",
         kind="size", metavar="WxH|cube:N", spelling="--map-size", aliases=("--irradiance-map",),
     ),
-    Option("half", "output", False, _flag, "Write the irradiance map as half floats.", kind="flag"),
+    Option(
+        "half", "output", False, _flag, "Write the EXR map in half floats (default: float).",
+        kind="flag",
+    ),
     Option(
         "preview", "output", False, _flag, "Also write NAME.preview.png (source | irradiance).",
         kind="flag",

@@ -120,3 +120,45 @@ def test_choice_lists_are_defined_once():
     assert by_name["window"].choices is conventions.WINDOW_CHOICES
     assert by_name["layout"].choices is conventions.LAYOUTS
     assert by_name["nonfinite"].choices is conventions.NONFINITE_POLICIES
+
+
+@pytest.mark.parametrize(
+    "args, says",
+    [
+        (["--quantity", "radiance"], "--quantity needs --irradiance-map or --preview"),
+        (["--quantity", "irradiance"], "--quantity needs --irradiance-map or --preview"),
+        (["--half"], "--half needs --irradiance-map"),
+        (["--half", "--preview", "P.png"], "--half needs --irradiance-map"),
+        (["--preview-width", "64"], "--preview-width needs --preview"),
+        (["--preview-width", "64", "--irradiance-map", "M.exr"], "--preview-width needs --preview"),
+        (["--map-size", "8x4"], "--map-size needs --irradiance-map"),
+    ],
+)
+def test_an_option_that_would_do_nothing_is_an_error(tmp_path, args, says):
+    """As --map-size without --irradiance-map: one line, exit 2, nothing written."""
+    args = [str(tmp_path / a) if a.endswith((".png", ".exr")) else a for a in args]
+    out = tmp_path / "c.json"
+    r = run("project", asset("sky_latlong.exr"), "-o", str(out), *args)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip() == f"shbake: error: {says}"
+    assert os.listdir(tmp_path) == []
+
+
+def test_the_same_options_with_what_they_apply_to(tmp_path):
+    """Each does what it says once its output is asked for: a radiance half-float map, a
+    preview of the width given."""
+    import OpenEXR
+
+    from shbake.io.images import read_image as read
+
+    m, p = tmp_path / "m.exr", tmp_path / "p.png"
+    r = run(
+        "project", asset("soft_latlong.exr"), "-o", str(tmp_path / "c.json"), "-q",
+        "--irradiance-map", str(m), "--map-size", "16x8", "--quantity", "radiance", "--half",
+        "--preview", str(p), "--preview-width", "64",
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    img = read(str(m))
+    assert img.planes[0].shape == (8, 16) and img.pixel_type == "half"
+    assert OpenEXR.File(str(m), header_only=True).parts[0].header["shbake:quantity"] == "radiance"
+    assert read(str(p)).planes[0].shape[1] >= 2 * 64  # the source beside the map, 64 wide each

@@ -332,7 +332,7 @@ def test_unverified_formats_warn_godot_refused(rng):
         export(cs, "godot")
     with pytest.raises(UsageError):
         export(cs, "nope")
-    with pytest.raises(UsageError, match="--frame"):
+    with pytest.raises(UsageError, match="--to-frame applies"):
         export(cs, "three", frame="three")
     assert set(FORMATS) >= {"three", "gltf", "filament", "babylon", "glsl", "hlsl"}
 
@@ -405,3 +405,60 @@ def test_cli_a_suffix_that_names_no_format_is_a_usage_error(tmp_path, capsys, na
     err = capsys.readouterr().err
     assert says in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / name).exists()
+
+
+def test_cli_to_frame_is_one_spelling_with_the_earlier_one_kept(tmp_path, capsys):
+    """export --to-frame (the frame of the shader's normals) is rotate's spelling; --frame still
+    works, the same bytes; help and error name the same formats, the library's."""
+    from shbake.cli.export import FRAME_FORMATS
+    from shbake.cli.export import export as command
+    from shbake.export import SHADER_FORMATS
+
+    path = tmp_path / "c.json"
+    cs = make_cs(5)
+    write_coeffs(cs, str(path))
+    texts = {}
+    for fmt in FRAME_FORMATS:
+        for spelling in ("--to-frame", "--frame"):
+            out = tmp_path / f"{fmt}{spelling}.txt"
+            args = ["export", str(path), "-f", fmt, spelling, "Pbrt_V3", "-o", str(out), "-q"]
+            assert run(args) == 0, capsys.readouterr().err
+            texts[fmt, spelling] = out.read_text()
+        assert texts[fmt, "--to-frame"] == texts[fmt, "--frame"]
+        assert texts[fmt, "--to-frame"] == quiet(export, cs, fmt, frame="pbrt-v3")
+        assert texts[fmt, "--to-frame"] != quiet(export, cs, fmt)  # the frame did something
+    assert FRAME_FORMATS == SHADER_FORMATS
+    capsys.readouterr()
+    assert run(["export", str(path), "-f", "three", "--to-frame", "three"]) == 2
+    err = capsys.readouterr().err.strip()
+    said = "glsl, hlsl, json only"
+    assert len(err.splitlines()) == 1 and f"--to-frame applies to {said}" in err
+    help_text = next(p.help for p in command.params if p.name == "to_frame")
+    assert f"({said};" in help_text and "glsl/hlsl only" not in help_text
+    assert run(["export", str(path), "-f", "glsl", "--to-frame", "three", "--frame", "gltf"]) == 2
+    assert "give --to-frame once" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "name, fmt, says",
+    [("probe.gltf", "three", "the suffix says gltf, --format three writes three.js JSON"),
+     ("p.json", "glsl", "the suffix says JSON, --format glsl writes GLSL"),
+     ("sh.txt", "babylon", "the suffix says filament, --format babylon writes Babylon.js JSON"),
+     ("p.glb", "gltf", "the suffix says binary glTF"),
+     ("p.json", "three", None), ("p.gltf", "gltf", None), ("p.frag", "glsl", None),
+     ("p.dat", "hlsl", None)],
+)  # fmt: skip
+def test_cli_warns_once_when_the_suffix_names_another_format(tmp_path, capsys, name, fmt, says):
+    """What --format asks is written all the same, with one warning naming both."""
+    path = tmp_path / "c.json"
+    cs = make_cs(3)
+    write_coeffs(cs, str(path))
+    out = tmp_path / name
+    capsys.readouterr()
+    assert run(["export", str(path), "-f", fmt, "-o", str(out), "-q"]) == 0
+    warned = [w for w in capsys.readouterr().err.splitlines() if "the suffix says" in w]
+    if says is None:
+        assert warned == []
+    else:
+        assert len(warned) == 1 and warned[0].startswith(f"shbake: warning: {out}: {says}")
+    assert out.read_text() == quiet(export, cs, fmt)

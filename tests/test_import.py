@@ -128,7 +128,7 @@ def test_frame_option(frame, build):
     doc = build(in_frame(np.asarray(cs.irradiance), frame))
     got = imp(json.dumps(doc), "f.json", frame=frame.upper().replace("-", "_"))
     assert rel(got.irradiance, cs.irradiance) < 1e-12
-    assert got.source["frame"] == frame and got.source["frame_from"] == "--frame"
+    assert got.source["frame"] == frame and got.source["frame_from"] == "--from-frame"
     assert np.array_equal(got.source["frame_matrix"], frame_matrix(frame))
 
 
@@ -442,8 +442,17 @@ def test_cli_import(tmp_path, capfd):
     assert rel(back.irradiance, cs.irradiance[:9]) < 1e-12
     assert back.source["format"] == "three" and back.source["file"] == "probe.json"
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # atomic, no temporary
-    rc, stdout, _ = run(capfd, "import", src, "--format", "THREE", "--frame", "three", "-q")
-    assert rc == 0 and json.loads(stdout)["source"]["frame_from"] == "--frame"
+    # --from-frame names the frame the file is in; --frame, its earlier spelling, still works
+    made = {}
+    for spelling in ("--from-frame", "--frame"):
+        rc, stdout, _ = run(capfd, "import", src, "--format", "THREE", spelling, "Three", "-q")
+        assert rc == 0
+        made[spelling] = json.loads(stdout)
+        assert made[spelling]["source"]["frame"] == "three"
+        assert made[spelling]["source"]["frame_from"] != "format default"
+    assert made["--from-frame"] == made["--frame"]
+    rc, stdout, _ = run(capfd, "import", src, "--from-frame", "shbake", "-q")  # another frame
+    assert rc == 0 and json.loads(stdout)["irradiance"] != made["--frame"]["irradiance"]
     # the imported file works with the other commands
     rc, stdout, err = run(capfd, "export", out, "-f", "gltf", "-o", tmp_path / "p.gltf")
     assert rc == 0, err
@@ -509,7 +518,13 @@ def test_cli_errors(tmp_path, capfd):
     assert not (tmp_path / "out.json").exists()
     one_line(run(capfd, "import", good, "--format", "gltf"), 3, "probe.json: not a glTF asset")
     one_line(run(capfd, "import", good, "--format", "filament"), 3, "a JSON file, not a cmgen")
-    one_line(run(capfd, "import", good, "--frame", "nowhere"), 2, "--frame: unknown frame")
+    one_line(run(capfd, "import", good, "--from-frame", "nowhere"), 2, "'--from-frame'", "'three'")
+    one_line(run(capfd, "import", good, "--frame", "nowhere"), 2, "'nowhere' is not one of")
+    one_line(
+        run(capfd, "import", good, "--from-frame", "three", "--frame", "gltf"),
+        2,
+        "give --from-frame once (--frame is its earlier spelling)",
+    )
     one_line(run(capfd, "import", good, "--format", "unity"), 2, "--format")
     one_line(run(capfd, "import", good, "-o", tmp_path / "no" / "x.json"), 5)
 
@@ -537,7 +552,7 @@ def test_cmgen_progress_lines():
 def test_library_errors():
     with pytest.raises(UsageError, match="unknown import format"):
         import_bytes(b"{}", "x", fmt="godot")
-    with pytest.raises(UsageError, match="--frame"):
+    with pytest.raises(UsageError, match="--from-frame"):
         import_bytes(b"{}", "x", frame="nowhere")
 
 

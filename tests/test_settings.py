@@ -99,6 +99,12 @@ def test_every_option_is_one_row_with_a_parser_and_help():
         ({"level": -1}, "--level"),
         ({"order": "auto", "tolerance": 1}, "did you mean 1%"),
         ({"order": "auto", "tolerance": "20"}, "did you mean 20%"),
+        # a percentage is not a bare number: no "did you mean 150%?", the reason instead
+        (
+            {"order": "auto", "tolerance": "150%"},
+            r"--tolerance: a tolerance of 150% is 1 or more of the mean and must be below 100%$",
+        ),
+        ({"order": "auto", "tolerance": " 100% "}, "a tolerance of 100% is 1 or more"),
         ({"order": 3, "tolerance": 0.01}, "would do nothing"),
         ({"lights": 2, "light_threshold": -1}, "--light-threshold"),
     ],
@@ -224,3 +230,41 @@ def test_batch_skips_exactly_when_input_and_settings_are_unchanged(tmp_path):
     shutil.copy(asset("soft_latlong.exr"), hdr / "sky.exr")
     res = bake(str(hdr / "sky.exr"), str(out), order=4, window="auto")
     assert res.status == "ok" and "input changed" in res.reason
+
+
+@pytest.mark.parametrize(
+    "value, says",
+    [("150%", "a tolerance of 150% is 1 or more of the mean and must be below 100%"),
+     ("1", "did you mean 1%?"), ("1.5", "did you mean 1.5%?")],
+)  # fmt: skip
+def test_a_tolerance_of_one_or_more_says_why_in_its_own_form(value, says):
+    """The command line parses the value twice (click, then the settings): the message is the
+    one of the form given, and 'did you mean' only where a % was missing."""
+    r = subprocess.run(
+        [sys.executable, "-m", "shbake", "project", asset("sky_latlong.exr"), "--order", "auto",
+         "--tolerance", value, "-q"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert r.returncode == 2 and r.stdout == ""
+    assert len(r.stderr.splitlines()) == 1 and says in r.stderr, r.stderr
+    assert ("did you mean" in r.stderr) == (not value.endswith("%"))
+
+
+def test_fractions_below_one_are_kept_as_given():
+    from shbake.settings import parse_fraction
+
+    assert parse_fraction("1.5%") == pytest.approx(0.015)
+    assert parse_fraction("99.9%") == pytest.approx(0.999)
+    assert parse_fraction(0.5) == 0.5
+    s = BakeSettings.from_mapping({"order": "auto", "tolerance": "1.5%"})
+    assert s.tolerance == pytest.approx(0.015)  # parsed twice (1.5% -> 0.015 -> 0.015)
+    assert BakeSettings.from_mapping({"order": "auto", "tolerance": s.tolerance}) == s
+
+
+def test_order_help_says_what_auto_does():
+    """'auto' goes past order 9 where the bound (known to order 9) is loose: the help says so."""
+    from shbake.pipeline import AUTO_MAX_ORDER, AUTO_PROJECT_ORDER
+
+    text = next(o for o in OPTIONS if o.name == "order").help
+    assert f"orders 1..{AUTO_MAX_ORDER}" in text and f"up to {AUTO_PROJECT_ORDER}" in text
+    assert "measured against brute force" in text and "(1..9)" not in text

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from shbake.cli.common import say
+from shbake.cli.options import frame_option, quiet_option
 
 _FORMATS = ("three", "gltf", "filament", "babylon")
 
@@ -23,8 +24,8 @@ The format is found from the content; --format forces one.  Each
 conversion is the exact inverse of `shbake export` (docs/import.md).  The
 file's coefficients are taken to be in the engine's frame: three, babylon
 and gltf put the lat-long image centre at +x ("three"/"gltf"), Filament's
-cmgen (default mirroring) matches shbake ("filament"); --frame NAME reads a
-file made in another frame preset.  Lights besides the SH (directional
+cmgen (default mirroring) matches shbake ("filament"); --from-frame NAME
+reads a file made in another frame preset.  Lights besides the SH (directional
 lights, a Filament SUN comment) are not imported; a warning lists them.
 The coeffs.json records the file, its sha256, the format and the frame in
 its "source" section.
@@ -41,19 +42,20 @@ its "source" section.
     default=None,
     help="Format of FILE (default: from its content).",
 )
-@click.option(
-    "--frame",
-    default=None,
-    metavar="NAME",
-    help="Frame preset of the file's coefficients (default: the format's engine frame).",
+@frame_option(
+    "--from-frame",
+    "Frame preset the file's coefficients are in (default: the format's engine frame).",
+    alias="--frame",
 )
-@click.option("-o", "--output", default="-", show_default=True, help="coeffs.json; - is stdout.")
-@click.option("-q", "--quiet", is_flag=True, help="No summary on stderr.")
-def import_(file, fmt, frame, output, quiet):
+@click.option(
+    "-o", "--output", default="-", show_default=True, help="The coeffs.json to write; - is stdout."
+)
+@quiet_option
+def import_(file, fmt, from_frame, output, quiet):
     from shbake.importers import import_file
     from shbake.io.coeffs import write_coeffs
 
-    cs = import_file(file, fmt=fmt.lower() if fmt else None, frame=frame)
+    cs = import_file(file, fmt=fmt.lower() if fmt else None, frame=from_frame)
     write_coeffs(cs, output)
     src = cs.source
     say(

@@ -15,20 +15,25 @@ import functools
 
 import click
 
-from shbake.conventions import MODEL_NAMES, QUANTITIES, WINDOW_CHOICES
+from shbake.conventions import FRAME_NAMES, MODEL_NAMES, QUANTITIES, WINDOW_CHOICES
 from shbake.settings import OPTIONS, Option
 
 __all__ = [
     "settings_options",
     "SettingType",
+    "FrameChoice",
     "QUANTITY_CHOICES",
     "WINDOW_CHOICES",
     "quantity_option",
+    "half_option",
+    "preview_option",
     "preview_width_option",
     "quiet_option",
     "model_option",
+    "frame_option",
     "setting_option",
     "map_size_option",
+    "given",
 ]
 
 QUANTITY_CHOICES = list(QUANTITIES)
@@ -123,16 +128,41 @@ def settings_options(*, outputs: bool = False):
     return decorate
 
 
-def quantity_option(help_text: str):
-    """``--quantity irradiance|lambertian|radiance`` (what a rendered map or preview holds)."""
-    return click.option(
-        "--quantity",
-        type=click.Choice(QUANTITY_CHOICES),
-        default="irradiance",
-        show_default=True,
-        help=help_text,
-    )
+def _row(name: str) -> Option:
+    return next(o for o in OPTIONS if o.name == name)
 
+
+def given(name: str) -> bool:
+    """Whether the current command's parameter ``name`` was given (not its default)."""
+    from click.core import ParameterSource
+
+    source = click.get_current_context().get_parameter_source(name)
+    return source in (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT)
+
+
+#: ``--quantity irradiance|lambertian|radiance``: what a rendered map or preview holds.
+quantity_option = click.option(
+    "--quantity",
+    type=click.Choice(QUANTITY_CHOICES),
+    default="irradiance",
+    show_default=True,
+    help="What the rendered map and the preview hold: irradiance E = sum h_l A_l L_lm Y_lm "
+    "(W/m^2 for radiance in W/m^2/sr), lambertian E/pi (the radiance a white Lambertian "
+    "surface shows) or radiance (the SH-filtered radiance); recorded as shbake:quantity in "
+    "the EXR.",
+)
+
+#: ``--half``: the rendered EXR map in half floats (batch's from the settings row, the same).
+half_option = click.option("--half", is_flag=True, help=_row("half").help)
+
+#: ``--preview FILE``: the PNG preview of project and render-irradiance (batch names its own).
+preview_option = click.option(
+    "--preview",
+    default=None,
+    metavar="FILE",
+    help="Also write this tone-mapped sRGB PNG: labelled panels of the rendered quantity and "
+    "of the source map (project; render-irradiance with --preview-source).",
+)
 
 #: ``--preview-width``: the width of one preview panel.
 preview_width_option = click.option(
@@ -143,13 +173,13 @@ preview_width_option = click.option(
     help="Width of one preview panel (height = width/2).",
 )
 
-#: ``-q/--quiet``: no summary on stderr (warnings and errors still show).
+#: ``-q/--quiet``: no progress and no summary (warnings and errors still show).
 quiet_option = click.option(
     "-q",
     "--quiet",
     is_flag=True,
-    help="No summary on stderr (warnings that the result is "
-    "wrong, such as negative irradiance, still show).",
+    help="No progress or summary on stderr (errors, and warnings that the result is wrong, "
+    "such as negative irradiance, still show).",
 )
 
 #: ``--model``: the irradiance model derived from the file's coefficients.
@@ -190,3 +220,50 @@ def map_size_option(help_text: str):
         metavar="WxH|cube:N",
         help=help_text,
     )
+
+
+class FrameChoice(click.Choice):
+    """A frame preset of :data:`shbake.conventions.FRAME_NAMES`, spelled as
+    :func:`shbake.core.frames.frame_matrix` accepts it (any case, ``_`` for ``-``,
+    ``pbrt`` for ``pbrt-v3``); the value is the preset's own name."""
+
+    def __init__(self):
+        super().__init__(FRAME_NAMES, case_sensitive=False)
+
+    def convert(self, value, param, ctx):
+        key = str(value).strip().lower().replace("_", "-")
+        return super().convert("pbrt-v3" if key == "pbrt" else key, param, ctx)
+
+
+def frame_option(spelling: str, help_text: str, *, alias: str | None = None):
+    """A frame preset option (``rotate --to-frame``, ``export --to-frame``,
+    ``import --from-frame``); ``alias`` is an earlier spelling, accepted but not shown.
+
+    The command receives the value under the spelling's name (``to_frame``).
+    """
+    name = spelling.lstrip("-").replace("-", "_")
+    hidden = f"{name}__alias"
+
+    def decorate(f):
+        @functools.wraps(f)
+        def command(*args, **kwargs):
+            if alias is not None:
+                old = kwargs.pop(hidden)
+                if old is not None:
+                    if kwargs[name] is not None and kwargs[name] != old:
+                        from shbake.errors import UsageError
+
+                        raise UsageError(f"give {spelling} once ({alias} is its earlier spelling)")
+                    kwargs[name] = old
+            return f(*args, **kwargs)
+
+        command = click.option(spelling, name, type=FrameChoice(), default=None, help=help_text)(
+            command
+        )
+        if alias is not None:
+            command = click.option(alias, hidden, type=FrameChoice(), default=None, hidden=True)(
+                command
+            )
+        return command
+
+    return decorate

@@ -6,7 +6,10 @@ import click
 
 from shbake.cli.common import say
 from shbake.cli.options import (
+    given,
+    half_option,
     map_size_option,
+    preview_option,
     preview_width_option,
     quantity_option,
     quiet_option,
@@ -17,13 +20,14 @@ from shbake.cli.options import (
 @click.command("project")
 @click.argument("input_path", metavar="INPUT")
 @click.option(
-    "-o", "--output", default="-", show_default=True, help="coeffs.json path; - is stdout."
+    "-o", "--output", default="-", show_default=True, help="The coeffs.json to write; - is stdout."
 )
 @settings_options()
 @click.option(
     "--irradiance-map",
     default=None,
-    help="Also write the irradiance as an EXR environment map (see render-irradiance).",
+    metavar="FILE",
+    help="Also write this OpenEXR environment map of --quantity (see render-irradiance).",
 )
 @map_size_option(
     "Size of --irradiance-map: lat-long WxH or a cube strip of N² faces (cube:N); "
@@ -31,16 +35,9 @@ from shbake.cli.options import (
 )
 @click.option("--irradiance-size", default=None, hidden=True)  # earlier spelling of --map-size
 @click.option("--irradiance-cube", type=click.IntRange(1, 1 << 13), default=None, hidden=True)
-@quantity_option(
-    "Quantity of --irradiance-map and --preview: irradiance E, lambertian E/pi "
-    "(what a white Lambertian surface shows), radiance (SH-filtered)."
-)
-@click.option("--half", is_flag=True, help="Write --irradiance-map in half floats.")
-@click.option(
-    "--preview",
-    default=None,
-    help="Also write a tone-mapped sRGB PNG: the source beside the irradiance.",
-)
+@quantity_option
+@half_option
+@preview_option
 @preview_width_option
 @click.option(
     "--verify",
@@ -73,6 +70,7 @@ def project(
     in the real, orthonormal, Condon-Shortley basis (D3DX), +y-up frame.
     """
     from shbake.cli.render import warn_ringing
+    from shbake.errors import UsageError
     from shbake.io.coeffs import write_coeffs
     from shbake.outputs import check_project_outputs, project_outputs
     from shbake.pipeline import project_file
@@ -80,6 +78,13 @@ def project(
     map_size = (
         map_size or irradiance_size or (f"cube:{irradiance_cube}" if irradiance_cube else None)
     )
+    # an option that would do nothing is an error, as --map-size without --irradiance-map is
+    if given("quantity") and irradiance_map is None and preview is None:
+        raise UsageError("--quantity needs --irradiance-map or --preview")
+    if half and irradiance_map is None:
+        raise UsageError("--half needs --irradiance-map")
+    if given("preview_width") and preview is None:
+        raise UsageError("--preview-width needs --preview")
     check_project_outputs(irradiance_map, map_size, preview)
     res = project_file(input_path, settings)
     extras = project_outputs(

@@ -9,24 +9,17 @@ import click
 from shbake.cli.common import say
 from shbake.cli.options import (
     WINDOW_CHOICES,
+    given,
+    half_option,
     map_size_option,
     model_option,
+    preview_option,
     preview_width_option,
     quantity_option,
     quiet_option,
     setting_option,
 )
-
-QUANTITY_OPTION_HELP = (
-    "irradiance: E = sum h_l A_l L_lm Y_lm (W/m^2 for radiance in W/m^2/sr); "
-    "lambertian: E/pi, the radiance a white Lambertian surface shows; "
-    "radiance: the SH-filtered radiance. Recorded as shbake:quantity in the EXR."
-)
-WINDOW_OPTION_HELP = (
-    "Per-band window h_l against ringing (E_lm = h_l A_l L_lm): hann, lanczos, gauss need "
-    "--window-width; auto (= auto-hann) finds the weakest window that makes the irradiance "
-    "non-negative everywhere."
-)
+from shbake.settings import WINDOW_HELP
 
 RENDER_HELP = """Render the irradiance of COEFFS.json (- is stdin) as an environment map.
 
@@ -81,14 +74,14 @@ def _map_size(text: str):
 
 @click.command("render-irradiance", help=RENDER_HELP)
 @click.argument("coeffs_path", metavar="COEFFS")
-@click.option("-o", "--output", default=None, help="EXR to write (.exr).")
+@click.option("-o", "--output", default=None, help="The OpenEXR map to write (.exr).")
 @map_size_option("Lat-long WxH (default 256x128) or an OpenEXR cube strip of N² faces (cube:N).")
 @click.option("--width", type=click.IntRange(1, 1 << 15), default=None, hidden=True)
 @click.option("--height", type=click.IntRange(1, 1 << 15), default=None, hidden=True)
 @click.option("--cube", type=click.IntRange(1, 1 << 13), default=None, hidden=True)
-@quantity_option(QUANTITY_OPTION_HELP)
-@click.option("--half", is_flag=True, help="Write half floats (default float).")
-@click.option("--preview", default=None, help="Also write a tone-mapped sRGB PNG.")
+@quantity_option
+@half_option
+@preview_option
 @click.option(
     "--preview-source",
     default=None,
@@ -99,7 +92,8 @@ def _map_size(text: str):
     "--window",
     type=click.Choice(WINDOW_CHOICES),
     default=None,
-    help=WINDOW_OPTION_HELP + " Default: the window recorded in the file.",
+    help=WINDOW_HELP + " Default: the window recorded in the file; another one is re-derived "
+    "from the radiance.",
 )
 @setting_option("window_width")
 @model_option
@@ -149,6 +143,14 @@ def render_irradiance(
         preview_path_ok(preview)
     if preview_source is not None and preview is None:
         raise UsageError("--preview-source needs --preview")
+    # an option that would do nothing is an error, as --preview-source without --preview is
+    if given("preview_width") and preview is None:
+        raise UsageError("--preview-width needs --preview")
+    if half and output is None:
+        raise UsageError("--half needs -o OUT.exr")
+    if output is None and (map_size, width, height, cube) != (None,) * 4:
+        what = "--map-size" if map_size is not None else "--width/--height/--cube"
+        raise UsageError(f"{what} needs -o OUT.exr (the preview's size is --preview-width)")
     if map_size is not None:
         if width is not None or height is not None or cube is not None:
             raise UsageError("give --map-size alone (not with --width/--height/--cube)")

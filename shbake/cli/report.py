@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from shbake.cli.common import Progress, say
-from shbake.cli.options import SettingType, setting_option
+from shbake.cli.options import SettingType, quiet_option, setting_option
 from shbake.conventions import LAYOUTS
 from shbake.settings import parse_grid, parse_orders
 
@@ -73,7 +73,7 @@ _GRID = SettingType(parse_grid, "grid")
     "lights' row at full resolution, and the few-number models are studied with lights).",
 )
 @setting_option("memory_limit")
-@click.option("-q", "--quiet", is_flag=True, help="No progress or summary on stderr.")
+@quiet_option
 def report(
     input_path, folder, orders, normals, repeats, min_height, layout, blas_threads, lights,
     memory_limit, quiet,

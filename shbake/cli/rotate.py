@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from shbake.cli.common import say
-from shbake.cli.options import SettingType
+from shbake.cli.options import SettingType, frame_option, quiet_option
 from shbake.settings import parse_angle
 
 ROTATE_HELP = """Rotate the environment of COEFFS.json (- is stdin).
@@ -39,12 +39,6 @@ written to the "rotation" section.
 _ANGLE = SettingType(parse_angle, "angle")
 
 
-def _frames():
-    from shbake.conventions import FRAME_NAMES
-
-    return list(FRAME_NAMES)
-
-
 def _run(coeffs_path, output, r, yaw_rad, desc, mirror_ok, quiet, frame=None):
     from shbake.io.coeffs import read_coeffs, write_coeffs
     from shbake.rotate import rotate_set, rotation_summary, to_frame
@@ -63,7 +57,7 @@ def _run(coeffs_path, output, r, yaw_rad, desc, mirror_ok, quiet, frame=None):
 @click.command("rotate", help=ROTATE_HELP)
 @click.argument("coeffs_path", metavar="COEFFS.json")
 @click.option(
-    "-o", "--output", default="-", show_default=True, help="Output coeffs.json; - is stdout."
+    "-o", "--output", default="-", show_default=True, help="The coeffs.json to write; - is stdout."
 )
 @click.option(
     "--yaw",
@@ -89,14 +83,13 @@ def _run(coeffs_path, output, r, yaw_rad, desc, mirror_ok, quiet, frame=None):
     help="Axis and angle (degrees, or with deg, °, rad; right-hand rule).",
 )
 @click.option("--matrix", default=None, metavar="R00,...,R22", help="Row-major 3x3 matrix.")
-@click.option(
+@frame_option(
     "--to-frame",
-    type=click.Choice(_frames(), case_sensitive=False),
-    default=None,
-    help="Express the environment in a client's frame (preset).",
+    "Frame preset the output is in: express the environment in it (from the frame the file "
+    "records) and record it.",
 )
 @click.option("--allow-mirror", is_flag=True, help="Accept reflections (det -1), applied exactly.")
-@click.option("-q", "--quiet", is_flag=True, help="No summary on stderr.")
+@quiet_option
 def rotate(
     coeffs_path,
     output,

@@ -42,7 +42,7 @@ code is 4 when the coefficients' relative RMS error exceeds it (0.01 or 1%).
     type=SettingType(parse_grid, "grid"),
     default="64x32",
     show_default=True,
-    help="Normal grid WxH.",
+    help="WxH lat-long grid of normals the brute-force truth is computed on.",
 )
 @click.option("--json", "json_path", default=None, help="Write the figures as JSON (- is stdout).")
 @click.option(

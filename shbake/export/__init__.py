@@ -133,7 +133,7 @@ def _export(cs, fmt: str, frame: str | None, model: str) -> str:
             raise UsageError(str(e)) from None
     if frame is not None and key not in SHADER_FORMATS:
         raise UsageError(
-            f"--frame applies to {', '.join(SHADER_FORMATS)} only; {key} is written in its "
+            f"--to-frame applies to {', '.join(SHADER_FORMATS)} only; {key} is written in its "
             "engine's own frame"
         )
     if key == "three":

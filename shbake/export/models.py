@@ -2,7 +2,7 @@
 
 ``shbake export --model l1|hazel|zh3|zh3-hallucinated --format glsl|hlsl|json``
 writes the model of :mod:`shbake.core.models` fitted to the file's radiance
-(in the shader's ``--frame``; any disk lights are added exactly, as in
+(in the shader's ``--to-frame``; any disk lights are added exactly, as in
 :mod:`shbake.export.shaders`).  The shader reproduces
 :func:`shbake.core.models.model_irradiance` in float32:
 
