@@ -80,17 +80,6 @@ write_report(r, sys.argv[3])
 print(r.reading["mode"], file=sys.stderr)
 """
 
-#: the figures of report.json compared by report_difference
-_REPORT_FIGURES = (
-    "relative_rms_error",
-    "relative_mean_error",
-    "relative_max_error",
-    "per_normal_max_relative_error",
-    "predicted",
-    "predicted_truncation",
-    "min_irradiance",
-)
-
 GIB = 1024.0  # MiB
 #: working directory of the children (the benchmark's folder, set in main)
 _CWD = [tempfile.gettempdir()]
@@ -174,6 +163,8 @@ def figures_difference(a: str, b: str) -> float:
 def report_difference(a: str, b: str) -> tuple[float, str]:
     """Largest relative difference of the figures of two report.json files (cells, light
     cells, models), and where it is; the cells and their lights must be the same."""
+    from shbake.report import CELL_FIGURES
+
     with open(a) as f, open(b) as g:
         x, y = json.load(f), json.load(g)
     worst, where = 0.0, ""
@@ -183,7 +174,7 @@ def report_difference(a: str, b: str) -> tuple[float, str]:
         for p, q in zip(x[key], y[key], strict=True):
             if p.get("lights", 0) != q.get("lights", 0):
                 return float("inf"), f"{key} {p.get('label')}: lights differ"
-            for k in _REPORT_FIGURES:
+            for k in CELL_FIGURES:
                 u, v = p.get(k), q.get(k)
                 if u is None or v is None or v == 0:
                     continue

@@ -67,6 +67,7 @@ import warnings
 from dataclasses import dataclass, field
 
 from shbake.errors import InputError, UsageError, read_error
+from shbake.io.coeffs import finite_number
 
 __all__ = [
     "FORMATS",
@@ -443,16 +444,7 @@ def _text(payload: bytes, where: str, what: str) -> str:
 # ----------------------------------------------------------------------------- numbers
 
 
-def _num(v, where: str, what: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise InputError(f"{where}: {what} holds a non-number {_short(v)}")
-    try:
-        x = float(v)
-    except OverflowError:
-        x = math.inf
-    if not math.isfinite(x):
-        raise InputError(f"{where}: {what} holds a non-finite value")
-    return x
+_num = finite_number  # the one check of a JSON number (shbake.io.coeffs)
 
 
 def _vec3(v, where: str, what: str) -> list[float]:

@@ -1116,7 +1116,13 @@ def _time_rounds(
                     _clear_lights_caches,
                 )
                 t_ext[n].append(t)
-    step_s = [0.0] + [statistics.median(t_down[k]) for k in range(1, len(maps))]
+    return _medians(t_dec, t_down, len(maps), t_proj, radiance, t_p16, t_ext, choices)
+
+
+def _medians(t_dec, t_down, nlev, t_proj, radiance, t_p16, t_ext, choices, **extra) -> _Timing:
+    """The :class:`_Timing` of timing rounds: the median of each figure's rounds, the
+    rounds themselves (``rounds``), the cumulative downsample time per level."""
+    step_s = [0.0] + [statistics.median(t_down[k]) for k in range(1, nlev)]
     return _Timing(
         decode_s=statistics.median(t_dec),
         step_s=step_s,
@@ -1127,6 +1133,7 @@ def _time_rounds(
         lights_project_s=statistics.median(t_p16) if t_p16 else 0.0,
         extract_s={n: statistics.median(ts) for n, ts in t_ext.items()},
         choices=choices,
+        **extra,
     )
 
 
@@ -1386,20 +1393,10 @@ def _time_rounds_streamed(
                     _clear_lights_caches,
                 )
                 t_ext[n].append(t_b + t)
-    step_s = [0.0] + [statistics.median(t_down[k]) for k in range(1, nlev)]
-    return _Timing(
-        decode_s=statistics.median(t_dec),
-        step_s=step_s,
-        cum_s=[float(v) for v in np.cumsum(step_s)],
-        project_s={key: statistics.median(ts) for key, ts in t_proj.items()},
-        radiance=radiance,
-        rounds={"decode": t_dec, "down": t_down, "project": t_proj, "p16": t_p16, "extract": t_ext},
-        lights_project_s=statistics.median(t_p16) if t_p16 else 0.0,
-        extract_s={n: statistics.median(ts) for n, ts in t_ext.items()},
-        choices=choices,
-        bright=bright,
-        bright_pass_s=statistics.median(t_bright) if t_bright else 0.0,
-    )
+    return _medians(
+        t_dec, t_down, nlev, t_proj, radiance, t_p16, t_ext, choices,
+        bright=bright, bright_pass_s=statistics.median(t_bright) if t_bright else 0.0,
+    )  # fmt: skip
 
 
 def _bounds(big_lum: list, moments: list, ref_h: float, margin: float):
@@ -1630,6 +1627,10 @@ _ERROR_KEYS = (
     "per_normal_max_relative_error",
     "min_irradiance",
 )
+
+#: The figures of a cell (a row of report.json's ``cells``, ``light_cells``): the measured
+#: errors and the predicted bounds; what two studies of one map are compared by.
+CELL_FIGURES = _ERROR_KEYS[:4] + ("predicted", "predicted_truncation", "min_irradiance")
 
 
 def _panel(width: int, image_planes, lay: str) -> np.ndarray:

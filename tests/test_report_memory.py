@@ -26,7 +26,7 @@ from shbake.core.projection import project_latlong
 from shbake.core.resample import downsample_latlong, downsample_latlong_rows
 from shbake.errors import NumericalError, UsageError
 from shbake.io.images import read_image, write_image
-from shbake.report import study, write_report
+from shbake.report import CELL_FIGURES, study, write_report
 from shbake.source import EnvMap
 
 TOL = 1e-12
@@ -52,16 +52,6 @@ def _tol(k: str, light: bool = False) -> float:
 
 ORDERS = list(range(1, 10))
 GRID = (32, 16)
-
-_FIGURES = (
-    "relative_rms_error",
-    "relative_mean_error",
-    "relative_max_error",
-    "per_normal_max_relative_error",
-    "predicted",
-    "predicted_truncation",
-    "min_irradiance",
-)
 
 
 def close(a, b, tol=TOL) -> bool:
@@ -156,7 +146,7 @@ def _same_report(a, b, tol=TOL) -> None:
     assert len(a.cells) == len(b.cells)
     for x, y in zip(a.cells, b.cells, strict=True):
         assert (x.order, x.level, x.alias_of) == (y.order, y.level, y.alias_of)
-        for k in _FIGURES:
+        for k in CELL_FIGURES:
             want = getattr(y, k)
             assert getattr(x, k) == pytest.approx(want, rel=_tol(k), abs=ABS), (x.label, k)
     for key, e in b.irradiance_coeffs.items():
@@ -164,7 +154,7 @@ def _same_report(a, b, tol=TOL) -> None:
     assert len(a.light_cells) == len(b.light_cells)
     for x, y in zip(a.light_cells, b.light_cells, strict=True):
         assert (x.order, x.lights, x.stored_numbers) == (y.order, y.lights, y.stored_numbers)
-        for k in _FIGURES:
+        for k in CELL_FIGURES:
             want = getattr(y, k)
             assert getattr(x, k) == pytest.approx(want, rel=_tol(k, True), abs=ABS), (x.label, k)
         assert x.predicted_without_lights == pytest.approx(

@@ -260,16 +260,23 @@ def _matrix(name: str, value, n2: int, c: int, where: str, order: int) -> np.nda
         if not isinstance(row, list) or len(row) != c:
             raise InputError(f"{where}: '{name}' row {i} must hold {c} numbers (one per channel)")
         for j, v in enumerate(row):
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise InputError(f"{where}: '{name}' row {i} holds a non-number {_short(v)}")
-            try:
-                x = float(v)
-            except OverflowError:
-                x = math.inf
-            if not math.isfinite(x):
-                raise InputError(f"{where}: '{name}' row {i} holds a non-finite value")
-            out[i, j] = x
+            out[i, j] = finite_number(v, where, f"'{name}' row {i}")
     return out
+
+
+def finite_number(v, where: str, what: str) -> float:
+    """``v`` (a parsed JSON value) as a finite float, else :class:`InputError`
+    ``"{where}: {what} holds a non-number …"`` or ``"… holds a non-finite value"`` (a
+    JSON integer too large for a float is non-finite)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise InputError(f"{where}: {what} holds a non-number {_short(v)}")
+    try:
+        x = float(v)
+    except OverflowError:
+        x = math.inf
+    if not math.isfinite(x):
+        raise InputError(f"{where}: {what} holds a non-finite value")
+    return x
 
 
 def coeffs_from_dict(d, where: str = "coeffs.json") -> CoeffSet:
