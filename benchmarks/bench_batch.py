@@ -1,7 +1,7 @@
 """Throughput of ``shbake.bake_many`` for jobs = 1 .. CPUs and the default, 1K and 4K maps.
 
 Run: ``python benchmarks/bench_batch.py [--rounds 3] [--copies-1k 100]
-[--copies-4k 12] [--small 10] [--order 3] [--irradiance-map 64x32] [--dask]
+[--copies-4k 12] [--small 10] [--order 3] [--map-size 64x32] [--dask]
 [--hog 1] [-v]`` (a count of 0 leaves that batch out; ``--hog N`` keeps N
 CPUs busy with other processes every other round; ``-v`` prints every run).
 
@@ -107,7 +107,8 @@ def copies(src: str, folder: str, n: int) -> list[str]:
 
 
 def child_batch(spec: dict) -> dict:
-    """In a fresh process: two timed bake_many calls; the seconds, mode and folders."""
+    """In a fresh process: two timed bake_many calls; the seconds, mode and folders.
+    (The process exits right after, as ``shbake batch`` does: no traceback on stderr.)"""
     import shbake
 
     kw = dict(spec["options"], log=False)
@@ -169,7 +170,7 @@ def in_child(kind: str, spec) -> dict:
         text=True,
     )
     b1, t1 = busy_seconds(), time.monotonic()
-    if r.returncode != 0:
+    if r.returncode != 0 or "Traceback" in r.stderr:  # (a worker dying as the batch ends)
         raise SystemExit(f"benchmark child failed:\n{r.stderr}")
     out = json.loads(r.stdout.strip().splitlines()[-1])
     out["others"] = max(0.0, ((b1 - b0) - out.pop("cpu")) / (t1 - t0))
@@ -186,7 +187,7 @@ def main() -> None:
     ap.add_argument("--copies-4k", type=int, default=12)
     ap.add_argument("--small", type=int, default=10, help="maps in the small 1K batch")
     ap.add_argument("--order", type=int, default=3)
-    ap.add_argument("--irradiance-map", default=None, help="e.g. 64x32 (default: none)")
+    ap.add_argument("--map-size", default=None, help="e.g. 64x32 (default: no irradiance map)")
     ap.add_argument("--dask", action="store_true", help="also a Dask LocalCluster of CPUs workers")
     ap.add_argument("-v", "--verbose", action="store_true", help="print every round's seconds")
     ap.add_argument(
@@ -220,11 +221,11 @@ def main() -> None:
         configs = [str(j) for j in range(1, n_cpu + 1)] + ["default"]
         if args.dask:
             configs.append("dask")
-        opts = {"order": args.order, "irradiance_map": args.irradiance_map}
+        opts = {"order": args.order, "map_size": args.map_size}
         size4 = os.path.getsize(p4) / 1e6
         print(
             f"map: {origin}; 4K: resampled + 2 % noise, {size4:.0f} MB (made in {made:.1f} s); "
-            f"order {args.order}, irradiance map {args.irradiance_map or 'none'}; "
+            f"order {args.order}, irradiance map {args.map_size or 'none'}; "
             f"CPUs {n_cpu}; {args.rounds} rounds, interleaved",
             flush=True,
         )

@@ -486,15 +486,17 @@ OPTIONS: tuple[Option, ...] = (
         "irradiance_map", "output", None, parse_map_size,
         "Also write NAME.irradiance.exr of this size: lat-long WxH (e.g. 64x32) or a cube strip "
         "of N² faces (cube:N).",
-        kind="size", metavar="WxH|cube:N", spelling="--map-size", aliases=("--irradiance-map",),
+        kind="size", metavar="WxH|cube:N", spelling="--map-size",
     ),
     Option(
         "half", "output", False, _flag, "Write the EXR map in half floats (default: float).",
         kind="flag",
     ),
     Option(
-        "preview", "output", False, _flag, "Also write NAME.preview.png (source | irradiance).",
-        kind="flag",
+        "preview", "output", False, _flag,
+        "Also write NAME.preview.png for every map: the source beside the irradiance, "
+        "labelled, as `shbake project --preview FILE` draws it.",
+        kind="flag", spelling="--previews",
     ),
 )  # fmt: skip
 

@@ -63,3 +63,40 @@ def test_a_bound_that_holds_is_used_as_it_is():
     res = project_file(asset("soft_latlong.exr"), "auto", tolerance=0.01)
     pred = res.coeffs.extra["prediction"]
     assert pred["chosen_by"] == "bound" and pred["met"] and "measured" not in pred
+
+
+@pytest.mark.parametrize("radius_deg", [0.6, 3.0])
+def test_the_measure_on_a_downsample_agrees_with_the_full_truth(radius_deg):
+    """measured_order_errors on a 1024×512 sunny sky, its truth on the 512×256 energy-exact
+    downsample, against the errors from the brute-force truth of the full map: the same to
+    2e-4 of the mean at every order (a sun 0.6° across is under one texel of 512×256)."""
+    from conftest import sun_sky
+
+    from shbake.core.basis import sh_eval
+    from shbake.core.lobe import radiance_to_irradiance
+    from shbake.core.projection import project_latlong
+    from shbake.core.reference import map_irradiance, normal_grid, relative_rms_error
+    from shbake.core.selection import measured_order_errors
+
+    img = sun_sky(1024, 512, radius_deg=radius_deg, ratio=20.0)
+    planes = [img[..., c] for c in range(3)]
+    rad = project_latlong(img, 16)
+    lum = (0.2126, 0.7152, 0.0722)
+    got, rec = measured_order_errors(rad, planes, lum)
+    assert (rec["width"], rec["height"], rec["method"]) == (512, 256, "ring-fft")
+    nrm, wts = normal_grid(64, 32)
+    truth = map_irradiance(img, "latlong", 64, 32)[0].reshape(len(nrm), -1)
+    y, e_lm = sh_eval(nrm, 16), radiance_to_irradiance(rad)
+    for k in range(1, 17):
+        full = relative_rms_error(y[:, : k * k] @ e_lm[: k * k], truth, wts, lum)
+        assert abs(got[k] - full) <= 2e-4, (k, got[k], full)
+    # a map no wider than the limit is measured on itself: exactly the full figures
+    small = img[::4, ::4]
+    rad_s = project_latlong(small, 5)
+    got_s, rec_s = measured_order_errors(rad_s, [small[..., c] for c in range(3)], lum)
+    assert (rec_s["width"], rec_s["height"]) == (256, 128)
+    truth_s = map_irradiance(small, "latlong", 64, 32)[0].reshape(len(nrm), -1)
+    e_s = radiance_to_irradiance(rad_s)
+    for k in range(1, 6):
+        want = relative_rms_error(y[:, : k * k] @ e_s[: k * k], truth_s, wts, lum)
+        assert got_s[k] == pytest.approx(want, rel=1e-12)

@@ -65,7 +65,7 @@ def test_cli_batch_names_failures_resume_force_settings(tmp_path):
     src = make_tree(tmp_path)
     out = tmp_path / "baked"
     pattern = str(src / "**" / "*.exr")
-    r = run("batch", pattern, "-o", str(out), "--irradiance-map", "32x16", "--jobs", "2")
+    r = run("batch", pattern, "-o", str(out), "--map-size", "32x16", "--jobs", "2")
     assert r.returncode == 3, r.stderr  # the only failure is a bad input file
     for stem in GOOD.values():
         cs = read_coeffs(str(out / f"{stem}.coeffs.json"))
@@ -87,19 +87,19 @@ def test_cli_batch_names_failures_resume_force_settings(tmp_path):
 
     # second run: every good job is skipped, nothing is rewritten
     mtimes = {p: os.stat(out / p).st_mtime_ns for p in first}
-    r = run("batch", pattern, "-o", str(out), "--irradiance-map", "32x16", "--jobs", "1")
+    r = run("batch", pattern, "-o", str(out), "--map-size", "32x16", "--jobs", "1")
     assert r.returncode == 3 and "0 ok, 4 skipped, 1 failed" in r.stderr
     assert {p: os.stat(out / p).st_mtime_ns for p in first} == mtimes
     os.remove(src / CORRUPT)
-    r = run("batch", pattern, "-o", str(out), "--irradiance-map", "32x16", "-j", "1")
+    r = run("batch", pattern, "-o", str(out), "--map-size", "32x16", "-j", "1")
     assert r.returncode == 0 and "nothing to do" in r.stderr and "4 job(s)" in r.stderr
     # a missing irradiance map is redone alone; coeffs.json are byte-identical
     os.remove(out / "a" / "sky_cube.irradiance.exr")
-    r = run("batch", pattern, "-o", str(out), "--irradiance-map", "32x16", "-j", "1")
+    r = run("batch", pattern, "-o", str(out), "--map-size", "32x16", "-j", "1")
     assert r.returncode == 0 and "1 ok, 3 skipped" in r.stderr, r.stderr
     assert coeff_bytes(out) == first
     # --force redoes everything, with the same bytes
-    r = run("batch", pattern, "-o", str(out), "--irradiance-map", "32x16", "-j", "1", "--force")
+    r = run("batch", pattern, "-o", str(out), "--map-size", "32x16", "-j", "1", "--force")
     assert r.returncode == 0 and "4 ok, 0 skipped" in r.stderr
     assert coeff_bytes(out) == first
     # a changed setting (order) redoes everything; the reason is logged
@@ -108,7 +108,7 @@ def test_cli_batch_names_failures_resume_force_settings(tmp_path):
         pattern,
         "-o",
         str(out),
-        "--irradiance-map",
+        "--map-size",
         "32x16",
         "--order",
         "4",
@@ -116,15 +116,19 @@ def test_cli_batch_names_failures_resume_force_settings(tmp_path):
         "-j",
         "1",
     )
-    assert r.returncode == 0 and r.stderr == ""
+    assert r.returncode == 0
     assert all(read_coeffs(str(out / p)).order == 4 for p in first)
     last = log_records(out)[-4:]
     assert all(x["status"] == "ok" and "order 3 -> 4" in x["reason"] for x in last)
+    # -q: no progress, no summary; only the warnings that a result is wrong (here ringing)
+    lines = r.stderr.splitlines()
+    ring = [x["input"] for x in last if x["rings"]]
+    assert ring and len(lines) == len(ring), r.stderr
+    for line, inp in zip(lines, ring, strict=True):
+        assert line.startswith(f"shbake: warning: {inp}: the SH irradiance is negative")
     # a changed input is redone
     shutil.copy(os.path.join(ASSETS, "soft_latlong.exr"), src / "sky_latlong.exr")
-    r = run(
-        "batch", pattern, "-o", str(out), "--irradiance-map", "32x16", "--order", "4", "-j", "1"
-    )
+    r = run("batch", pattern, "-o", str(out), "--map-size", "32x16", "--order", "4", "-j", "1")
     assert r.returncode == 0 and "1 ok, 3 skipped" in r.stderr
     rec = [x for x in log_records(out)[-4:] if x["input"].endswith("sky_latlong.exr")]
     assert rec[0]["status"] == "ok" and "input changed" in rec[0]["reason"]
@@ -141,7 +145,7 @@ def test_kill_midway_leaves_no_partial_output_and_resumes(tmp_path):
         shutil.copy(src / "m00.exr", src / f"m{i:02d}.exr")
     out = tmp_path / "out"
     args = [sys.executable, "-m", "shbake", "batch", str(src / "*.exr"), "-o", str(out)]
-    args += ["--jobs", "2", "--irradiance-map", "128x64"]
+    args += ["--jobs", "2", "--map-size", "128x64"]
     p = subprocess.Popen(
         args, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
@@ -210,6 +214,7 @@ def test_manifest_per_job_options(tmp_path):
                 ),
                 "",
                 json.dumps({"input": str(src / "a/soft_latlong.exr"), "preview": True}),
+                json.dumps({"input": "a/b/sky_cross.exr", "previews": True, "map_size": "8x4"}),
             ]
         )
         + "\n"
@@ -227,7 +232,21 @@ def test_manifest_per_job_options(tmp_path):
     assert (cube.width, cube.height) == (8, 48)
     assert read_coeffs(str(out / "a" / "soft_latlong.coeffs.json")).order == 4
     assert os.path.getsize(out / "a" / "soft_latlong.preview.png") > 100
-    assert "3 ok" in r.stderr
+    assert os.path.getsize(out / "a" / "b" / "sky_cross.preview.png") > 100
+    assert read_image(str(out / "a" / "b" / "sky_cross.irradiance.exr")).width == 8
+    assert "4 ok" in r.stderr
+    # 'preview' (the earlier key) still works, with a deprecation note in the log (and one
+    # note line, which -q silences); 'previews' has none
+    notes = {os.path.basename(x["input"]): x["notes"] for x in log_records(out)}
+    assert notes["sky_cross.exr"] == [] and notes["sky_latlong.exr"] == []
+    (note,) = notes["soft_latlong.exr"]
+    assert "line 4" in note and "'preview' is deprecated" in note and "'previews'" in note
+    assert "1 manifest line(s) use the key 'preview'" in r.stderr
+    # both keys, with different values: a usage error naming the line
+    (src / "two.jsonl").write_text('{"input": "sky_latlong.exr", "preview": true, "previews": 0}\n')
+    r = run("batch", "--manifest", str(src / "two.jsonl"), "-o", str(tmp_path / "y"))
+    assert r.returncode == 2 and "line 1" in r.stderr and "'previews' once" in r.stderr
+    assert len(r.stderr.splitlines()) == 1 and not os.path.exists(tmp_path / "y")
     # a bad line is a usage error naming the line; nothing runs
     (src / "bad.jsonl").write_text('{"input": "sky_latlong.exr", "ordr": 3}\n')
     r = run("batch", "--manifest", str(src / "bad.jsonl"), "-o", str(tmp_path / "x"))
@@ -441,3 +460,290 @@ def test_a_script_without_a_main_guard_gets_an_error_not_a_hang(tmp_path):
     # batch fails its jobs (rather than every worker starting a batch of its own)
     assert p.returncode == 1 and "4 failed" in p.stdout, p.stdout
     assert "if __name__ == '__main__':" in p.stderr, p.stderr[-2000:]
+
+
+# --------------------------------------------------------------------------- warnings
+
+
+def write_png8(path, lin):
+    """An 8-bit sRGB PNG of the linear ``lin`` (clipped at 1), written with OpenImageIO."""
+    import colour
+    import OpenImageIO as oiio
+
+    code = np.clip(colour.cctf_encoding(np.clip(lin, 0, 1), function="sRGB"), 0, 1) * 255 + 0.5
+    out = oiio.ImageOutput.create(str(path))
+    out.open(str(path), oiio.ImageSpec(lin.shape[1], lin.shape[0], 3, "uint8"))
+    out.write_image(code.astype(np.uint8))
+    out.close()
+
+
+def warning_lines(stderr):
+    return [x for x in stderr.splitlines() if x.startswith("shbake: warning: ")]
+
+
+def test_quiet_batch_still_says_which_results_are_wrong(tmp_path):
+    """-q silences the progress, the notes and the summary, never a warning that a result
+    is wrong: one line per warning per job, as `shbake project -q` prints for the map."""
+    from conftest import sun_sky
+
+    from shbake.io.images import write_image
+
+    src = tmp_path / "hd"
+    src.mkdir()
+    shutil.copy(os.path.join(ASSETS, "sky_latlong.exr"), src / "ring.exr")  # rings at order 3
+    shutil.copy(os.path.join(ASSETS, "soft_latlong.exr"), src / "calm.exr")
+    write_png8(src / "ldr.png", sun_sky(128, 64) / 4)  # 8-bit: the sun is clipped
+    img = np.ones((32, 64, 3), np.float32)
+    img[5, 7:10] = -1e-3  # a DWAB-like speck (3 texels, 9 values): 0.1% of the mean, below the 1%
+    write_image(str(src / "speck.exr"), img, envmap="latlong")
+    img[5, 7:10] = -0.5  # 50% of the mean: a warning
+    write_image(str(src / "neg.exr"), img, envmap="latlong")
+    out = tmp_path / "out"
+    r = run("batch", str(src / "*"), "-o", str(out), "-q", "--previews")
+    assert r.returncode == 0, r.stderr
+    recs = {os.path.basename(x["input"]): x for x in log_records(out)}
+    lines = r.stderr.splitlines()
+    assert lines == warning_lines(r.stderr)  # nothing but warnings
+    by = {name: [x for x in lines if f"{src / name}:" in x] for name in recs}
+    assert len(lines) == sum(len(v) for v in by.values())  # each names its input
+    assert by["calm.exr"] == [] and by["speck.exr"] == []
+    # ringing: the minimum as a percentage of the mean; the remedies are in the log
+    (ring,) = by["ring.exr"]
+    rep = recs["ring.exr"]["ringing"]
+    assert rep["min"] < 0 and f"({100 * rep['min'] / rep['mean']:.3g}% of the mean)" in ring
+    assert ring.endswith("its measured remedies are in the log")
+    assert "--window optimal removes it for" in recs["ring.exr"]["remedies"]
+    assert recs["calm.exr"]["remedies"] is None
+    # the 8-bit input: once, although the preview reads the map a second time
+    assert [x for x in by["ldr.png"] if "8-bit image" in x] == [
+        f"shbake: warning: {w}" for w in recs["ldr.png"]["warnings"] if "8-bit" in w
+    ]
+    assert len([x for x in by["ldr.png"] if "8-bit image" in x]) == 1
+    assert "highlight is clipped" in by["ldr.png"][0]
+    # negative texels: a warning beyond the threshold, a note (log only) below it
+    (neg,) = by["neg.exr"]
+    assert "kept 9 negative values down to -0.5" in neg
+    assert recs["neg.exr"]["notes"] == []
+    (note,) = recs["speck.exr"]["notes"]
+    assert "kept 9 negative values down to -0.001" in note and recs["speck.exr"]["warnings"] == []
+    # what project -q prints for the same map, the same warnings
+    for name in ("ldr.png", "neg.exr"):
+        p = run("project", str(src / name), "-o", str(tmp_path / "p.json"), "-q")
+        assert warning_lines(p.stderr)[0] == by[name][0], p.stderr
+    # a re-run skips them all: they were warned of when baked (and the summary counts ringing)
+    again = run("batch", str(src / "*"), "-o", str(out), "-q", "--previews")
+    assert again.returncode == 0 and again.stderr == ""
+    summary = run("batch", str(src / "*"), "-o", str(out), "--previews").stderr
+    assert "nothing to do" in summary and "1 of 5 ring" in summary
+
+
+def test_a_missed_tolerance_is_a_warning_per_job_also_with_quiet(tmp_path):
+    src = make_tree(tmp_path, corrupt=False)
+    write_png8(src / "ldr.png", np.full((32, 64, 3), 0.5))
+    out = tmp_path / "out"
+    r = run("batch", str(src / "**" / "*"), "-o", str(out), "-q", "--order", "auto",
+            "--tolerance", "0.05%")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    missed = []
+    for x in log_records(out):
+        cs = read_coeffs(x["outputs"]["coeffs"])
+        if not cs.extra["prediction"]["met"]:
+            missed.append(x["input"])
+    assert len(missed) >= 2  # the synthetic suns need more than 16 orders for 0.05%
+    lines = [x for x in warning_lines(r.stderr) if "meets --tolerance" in x]
+    assert len(lines) == len(missed)
+    for inp in missed:
+        (line,) = [x for x in lines if f" {inp}:" in x]
+        assert line.startswith(f"shbake: warning: {inp}: no order up to 16 meets --tolerance 0.05%")
+    assert len(r.stderr.splitlines()) == len(warning_lines(r.stderr))  # -q: nothing else
+    # without -q the same lines, and the summary keeps its counts
+    r = run("batch", str(src / "**" / "*"), "-o", str(tmp_path / "o2"), "--order", "auto",
+            "--tolerance", "0.05%", "-j", "1")  # fmt: skip
+    assert [x for x in warning_lines(r.stderr) if "meets --tolerance" in x] == [
+        line.replace(str(out), str(tmp_path / "o2")) for line in lines
+    ]
+    assert "5 ok, 0 skipped, 0 failed" in r.stderr and "with warnings (in the log)" in r.stderr
+
+
+# --------------------------------------------------------------------------- previews
+
+
+def test_previews_are_the_pictures_project_draws(tmp_path):
+    """batch --previews and bake(preview=True) write what `project --preview` writes: the
+    source panel beside the irradiance, labelled, with quantities and chromaticities."""
+    import shbake
+
+    src = make_tree(tmp_path, corrupt=False)
+    r = run("batch", str(src / "**" / "*.exr"), "-o", str(tmp_path / "b"), "--previews")
+    assert r.returncode == 0, r.stderr
+    for rel, stem in GOOD.items():
+        want = tmp_path / f"{os.path.basename(stem)}.png"
+        p = run("project", str(src / rel), "-o", str(tmp_path / "c.json"), "--preview", str(want))
+        assert p.returncode == 0, p.stderr
+        assert (tmp_path / "b" / f"{stem}.preview.png").read_bytes() == want.read_bytes()
+    one = shbake.bake(src / "a" / "sky_cube.exr", tmp_path / "one", preview=True)
+    assert open(one.outputs["preview"], "rb").read() == (tmp_path / "sky_cube.png").read_bytes()
+
+
+# --------------------------------------------------------------------------- vocabulary
+
+
+def test_batch_says_previews_and_map_size(tmp_path):
+    m = os.path.join(ASSETS, "soft_latlong.exr")
+    out = tmp_path / "out"
+    # project's --preview FILE habit: one line, exit 2, nothing written, p.png not an input
+    for args in (["--preview", "p.png"], ["--preview"]):
+        r = run("batch", m, "-o", str(out), *args, cwd=tmp_path)
+        assert r.returncode == 2 and len(r.stderr.splitlines()) == 1, r.stderr
+        assert "batch writes one preview per map" in r.stderr and "--previews" in r.stderr
+        assert "no such file" not in r.stderr and not out.exists()
+    r = run("batch", m, "-o", str(out), "--previews", "--map-size", "16x8", "-q")
+    assert r.returncode == 0 and r.stderr == ""
+    assert os.path.isfile(out / "soft_latlong.preview.png")
+    # the earlier --irradiance-map WxH: accepted, with a warning naming --map-size (also -q)
+    r = run("batch", m, "-o", str(tmp_path / "o2"), "--irradiance-map", "24x12", "-q")
+    assert r.returncode == 0
+    assert r.stderr.splitlines() == [
+        "shbake: warning: --irradiance-map is deprecated on batch: write --map-size 24x12 "
+        "(on project, --irradiance-map names an EXR file)"
+    ]
+    from shbake.io.images import read_image
+
+    im = read_image(str(tmp_path / "o2" / "soft_latlong.irradiance.exr"))
+    assert (im.width, im.height) == (24, 12)
+    # ... a file name there (project's meaning) is a usage error naming --map-size
+    r = run("batch", m, "-o", str(tmp_path / "o3"), "--irradiance-map", "irr.exr")
+    assert r.returncode == 2 and len(r.stderr.splitlines()) == 1
+    assert "--map-size WxH|cube:N" in r.stderr and not (tmp_path / "o3").exists()
+    r = run("batch", m, "-o", str(tmp_path / "o3"), "--irradiance-map", "8x4", "--map-size", "16x8")
+    assert r.returncode == 2 and "give --map-size once" in r.stderr
+    # the Python spellings: previews= and map_size= are preview= and irradiance_map=
+    import shbake
+
+    res = shbake.bake_many([m], tmp_path / "py", previews=True, map_size="8x4", jobs=1, log=False)
+    assert set(res.results[0].outputs) == {"coeffs", "irradiance_map", "preview"}
+    assert read_image(res.results[0].outputs["irradiance_map"]).width == 8
+
+
+# --------------------------------------------------------------------------- the pool's start
+
+
+def test_a_batch_ending_while_its_pool_starts_prints_no_traceback(tmp_path):
+    """The race: a batch that ends while the pool it started in the background is still
+    starting its workers (a worker unpickling the pool's queues after this process unlinked
+    their semaphores died with a FileNotFoundError traceback, about 4 runs in 5 here)."""
+    src = tmp_path / "hd"
+    src.mkdir()
+    for name in ("sky_latlong.exr", "sky_cube.exr", "sky_cross.exr", "soft_latlong.exr"):
+        shutil.copy(os.path.join(ASSETS, name), src / name)
+    write_png8(src / "ldr.png", np.full((64, 128, 3), 0.4))
+    for k in range(6):
+        out = tmp_path / f"o{k}"
+        r = run("batch", str(src / "*"), "-o", str(out), "-q")  # default --jobs
+        assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+        assert r.stderr.splitlines() == warning_lines(r.stderr)
+        assert len(glob.glob(str(out / "*.coeffs.json"))) == 5
+
+
+def _watch_warmups(monkeypatch, runner):
+    made = []
+    start = runner._Warmup.__init__
+
+    def init(self, *args, **kw):
+        start(self, *args, **kw)
+        made.append(self)
+
+    monkeypatch.setattr(runner._Warmup, "__init__", init)
+    return made
+
+
+def test_the_batch_waits_for_workers_being_started_never_for_the_forkserver(tmp_path, monkeypatch):
+    import threading
+
+    from shbake.batch import plan_jobs, run_jobs, runner
+
+    src = make_tree(tmp_path, corrupt=False)
+    jobs = plan_jobs([str(src / rel) for rel in GOOD], str(tmp_path / "o"))
+    monkeypatch.setattr(runner, "_cpus", lambda: 2)
+    monkeypatch.setattr(runner, "POOL_WARMUP_SECONDS", 0.0)  # a pool after the first job
+    made = _watch_warmups(monkeypatch, runner)
+    # 1. the batch ends while the workers are being started: it returns once they are
+    # up and the pool is shut down, never with a worker half started
+    making = threading.Event()
+    real_make = runner._make_pool
+
+    def slow_make(*args):
+        making.set()
+        time.sleep(0.3)  # workers that take long to start
+        return real_make(*args)
+
+    monkeypatch.setattr(runner, "_make_pool", slow_make)
+
+    def end_while_making(res):
+        if res.input == jobs[-1].input:
+            assert making.wait(60)
+
+    res = run_jobs(jobs, on_result=end_while_making)
+    assert res.exit_code == 0 and res.mode.startswith("in-process (no pool: ")
+    (warm,) = made
+    assert warm.ready.is_set() and warm.stage == "done" and warm.pool is None
+    assert not warm.thread.is_alive() and warm.error is None
+    # 2. the batch ends while the forkserver starts: it does not wait; no pool is made
+    made.clear()
+    server = threading.Event()
+    monkeypatch.setattr(runner, "_start_forkserver", lambda ctx: server.wait(60))
+    monkeypatch.setattr(runner, "_make_pool", lambda *a: pytest.fail("a pool was made"))
+    res = run_jobs(jobs, force=True)
+    (warm,) = made
+    assert res.exit_code == 0 and warm.stage == "server" and not warm.ready.is_set()
+    assert res.mode == "in-process (no pool: the batch ended before the pool was up)"
+    server.set()
+    warm.thread.join(60)
+    assert warm.ready.is_set() and warm.pool is None and warm.stage == "done"
+
+
+# --------------------------------------------------------------------------- interruption
+
+
+def test_counts_after_an_interruption_agree(tmp_path, monkeypatch, capsys):
+    """done = finished jobs; the not started are said as such; ringing is counted over the
+    jobs that have a ringing report (ok or skipped), said as 'k of n'."""
+    from shbake import outputs
+    from shbake.batch import plan_jobs, run_jobs
+
+    src = make_tree(tmp_path, corrupt=False)
+    order = ["sky_latlong.exr", "a/sky_cube.exr", "a/b/sky_cross.exr", "a/soft_latlong.exr"]
+    jobs = plan_jobs([str(src / rel) for rel in order], str(tmp_path / "o"))
+    write = outputs.ProjectOutputs.write
+    calls = []
+
+    def interrupted_while_writing(self):  # the second job: its ringing report is made
+        calls.append(self.report)
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)  # the handler raises in here
+        return write(self)
+
+    monkeypatch.setattr(outputs.ProjectOutputs, "write", interrupted_while_writing)
+    log = tmp_path / "o" / "log.jsonl"
+    res = run_jobs(jobs, n_jobs=1, progress=True, log_path=str(log))
+    assert res.signum == signal.SIGINT and res.exit_code == 130
+    assert [r.status for r in res.results] == ["ok", "interrupted", "interrupted", "interrupted"]
+    assert [r.reason for r in res.results[1:]] == ["stopped while running", "not started",
+                                                   "not started"]  # fmt: skip
+    assert calls[1]["min"] < 0  # the interrupted job rang, but wrote nothing: not counted
+    assert res.results[1].ringing is None and res.results[1].rings is None
+    assert len(res.ringing) == 1 and res.ringing_known == 1
+    assert "1 ok, 0 skipped, 0 failed, 3 interrupted (2 of them not started), 1 of 1 ring" in (
+        res.summary()
+    )
+    progress = [x for x in capsys.readouterr().err.splitlines() if "done (" in x]
+    assert progress[-1].startswith(
+        "shbake batch: 1/4 done (1 ok, 0 skipped, 0 failed), 3 interrupted (2 not started) after"
+    )
+    with open(log, encoding="utf-8") as f:
+        recs = [json.loads(line) for line in f]
+    end = recs[-1]
+    assert (end["ok"], end["interrupted"], end["not_started"]) == (1, 3, 2)
+    assert (end["ringing"], end["ringing_of"]) == (1, 1)
+    assert [x["rings"] for x in recs if x["event"] == "job"] == [True, None, None, None]

@@ -21,10 +21,10 @@ import pytest
 
 from shbake.cli import COMMANDS, _group
 
-#: Spellings whose value differs by command on purpose (said in docs/cli.md):
-#: batch names its outputs itself, so its --preview is a switch where project's
-#: and render-irradiance's take the file name.
-DIFFERENT_BY_DESIGN = {"--preview"}
+#: Spellings whose value differs by command on purpose (said in docs/cli.md): none.
+#: (batch names its outputs itself: its switch is --previews, one preview per map, and
+#: its hidden --preview is refused naming it, so --preview is a FILE wherever it is.)
+DIFFERENT_BY_DESIGN: set[str] = set()
 
 #: Option names whose meaning (help text) differs by command on purpose, and why; docs/cli.md
 #: explains each.  Every other name shared by several commands has one help text.

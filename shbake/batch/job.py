@@ -1,10 +1,11 @@
 """One job, from its input to its outputs: whether they are up to date
-(:func:`_stale_reason`), the projection, writing the irradiance map,
-preview and coeffs.json (:func:`_write_outputs`), the ringing report of the
-coefficients (:func:`_ringing`), and
-:func:`_bake_job`, which runs these, measures the time and the peak memory
-(:func:`_peak_rss_mib`) and turns an error into a ``failed``
-:class:`BakeResult`.  :func:`bake` is the one-map entry point;
+(:func:`_stale_reason`), the projection, the irradiance map, preview and
+ringing report exactly as ``shbake project`` computes them
+(:func:`shbake.outputs.project_outputs`), writing them and coeffs.json
+(:func:`_write_outputs`), the warnings that say the result is wrong, kept apart
+from the notes (:func:`_sort_warnings`), and :func:`_bake_job`, which runs these,
+measures the time and the peak memory (:func:`_peak_rss_mib`) and turns an error
+into a ``failed`` :class:`BakeResult`.  :func:`bake` is the one-map entry point;
 :class:`JobInterrupted` is how a signal ends a running job.
 """
 
@@ -23,7 +24,7 @@ import warnings
 from dataclasses import asdict, dataclass, field
 
 from shbake.batch.log import _now
-from shbake.batch.plan import SUFFIXES, Job, _name_for, _stem
+from shbake.batch.plan import SUFFIXES, Job, _canonical, _name_for, _stem
 from shbake.batch.storage import _fs, _local, _Out, _sha256_of, _staged_input, _upload
 from shbake.errors import InputError, OutputError, ShbakeError
 from shbake.settings import BakeSettings, MapSize, split_options
@@ -55,9 +56,15 @@ class BakeResult:
     ``interrupted`` (``reason`` :data:`NOT_STARTED`, :data:`STOPPED`, ...);
     ``output_dir`` is the folder the outputs are in, ``outputs`` maps each
     requested output kind to its path and ``written`` lists the files this
-    call wrote.  ``ringing`` (ok and skipped jobs) is
+    call wrote.  ``ringing`` (ok and skipped jobs only: a job that failed or
+    was interrupted has no coefficients on disk) is
     :func:`shbake.render.ringing_report` of the irradiance (luminance
-    ``min``, ``mean``, ``direction``...) plus ``rings`` (``min < 0``).
+    ``min``, ``mean``, ``direction``...) plus ``rings`` (``min < 0``), and
+    ``remedies`` what removes it with its measured cost (a baked job that
+    rings, as ``shbake project`` warns).  ``warnings`` are the warnings that
+    say the result is wrong (an 8-bit input, a missed ``--tolerance``...), one
+    line each, ``INPUT: text``; ``notes`` what the log alone keeps (negative
+    texels below the warning threshold, a deprecated manifest key...).
     ``peak_rss_mib`` is the peak resident memory of the process that ran the
     job (``ru_maxrss``, reset at the job's start on Linux, see
     ``peak_rss_kind``).
@@ -79,6 +86,8 @@ class BakeResult:
     warnings: list = field(default_factory=list)
     output_dir: str = ""
     ringing: dict | None = None
+    remedies: str | None = None
+    notes: list = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -88,6 +97,24 @@ class BakeResult:
     def rings(self) -> bool | None:
         """Whether the irradiance is negative somewhere; None when not known."""
         return None if self.ringing is None else bool(self.ringing["rings"])
+
+    def warning_lines(self) -> list[str]:
+        """What ``shbake batch`` prints for this job on stderr, also with ``--quiet``: one
+        ``shbake: warning: INPUT: ...`` line per warning that the result is wrong, each
+        once, the ringing last (with the minimum as a percentage of the mean; its
+        measured remedies are in the log).  Only for a job baked now: a skipped one was
+        warned of when it was baked (its ringing is counted in the summary), a failed or
+        interrupted one wrote no result."""
+        if self.status != "ok":
+            return []
+        lines = [f"shbake: warning: {w}" for w in self.warnings]
+        if self.rings:
+            from shbake.render import ringing_warning
+
+            text = ringing_warning(self.ringing, self.input)
+            more = "; its measured remedies are in the log" if self.remedies else ""
+            lines.append(f"shbake: warning: {text}{more}")
+        return lines
 
     def summary(self) -> str:
         """One line: the status and where the outputs are, e.g.
@@ -113,6 +140,7 @@ class BakeResult:
             "rings": self.rings,
             "min_irradiance": None if ringing is None else ringing["min"],
             "ringing": ringing,
+            "remedies": self.remedies,
             "seconds": round(self.timings.get("total", 0.0), 6),
             "timings": {k: round(v, 6) for k, v in self.timings.items()},
             "peak_rss_mib": None if self.peak_rss_mib is None else round(self.peak_rss_mib, 1),
@@ -120,6 +148,7 @@ class BakeResult:
             "worker": self.worker,
             "sha256": self.sha256,
             "warnings": self.warnings,
+            "notes": self.notes,
             "outputs": self.outputs,
             "written": self.written,
         }
@@ -230,45 +259,78 @@ def _ringing(cs) -> dict:
     from shbake.lights import read_lights
     from shbake.render import ringing_report
 
-    rep = ringing_report(cs.irradiance, cs.channels, read_lights(cs))
-    return {"rings": bool(rep["min"] < 0), **rep}
+    return _with_rings(ringing_report(cs.irradiance, cs.channels, read_lights(cs)))
+
+
+def _with_rings(report: dict) -> dict:
+    return {"rings": bool(report["min"] < 0), **report}
 
 
 def _timed_ringing(res, cs, timings: dict) -> dict | None:
-    """:func:`_ringing` of ``cs``, timed into ``timings``; a failure is a warning of ``res``
-    (a report: the bake itself stands)."""
+    """:func:`_ringing` of the coeffs.json of a skipped job, timed into ``timings``; a
+    failure is a note of ``res`` (a report of a file already written)."""
     t = time.perf_counter()
     try:
         return _ringing(cs)
-    except Exception as e:  # noqa: BLE001 - a report; the outputs are written
-        res.warnings.append(f"no ringing report: {type(e).__name__}: {e}")
+    except Exception as e:  # noqa: BLE001 - a report; the outputs stand
+        res.notes.append(f"{res.input}: no ringing report: {type(e).__name__}: {e}")
         return None
     finally:
         timings["ringing"] = time.perf_counter() - t
 
 
+# --------------------------------------------------------------------------- warnings
+
+#: Warning categories that speak to developers, not about the result (Python's default
+#: filters hide them too): the log keeps them as notes.
+_NOTE_CATEGORIES = (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning)
+
+
+def _sort_warnings(caught, local: str, job: Job, stats: dict | None) -> tuple[list, list]:
+    """The warnings a job raised, as ``(warnings, notes)`` of one line each, ``INPUT: text``.
+
+    Warnings are what ``shbake project --quiet`` prints for the same map: every
+    warning the pipeline raises says the result is wrong or may be (an 8-bit
+    input with its highlights clipped, no order within ``--tolerance``, negative
+    texels beyond :data:`shbake.conventions.NEGATIVE_WARN_FRACTION` of the mean, a
+    lat-long map that is not 2:1...); the ringing is added by
+    :meth:`BakeResult.warning_lines`.  The same text twice (the preview reads the
+    map again) is one line.  Notes, for the log only: developer warnings of
+    :data:`_NOTE_CATEGORIES` and the negative texels kept below the threshold.
+    """
+    warned, notes = [], []
+    for w in caught:
+        text = " ".join(str(w.message).split())
+        if text.startswith(local + ": "):  # the pipeline names the file it read
+            text = text[len(local) + 2 :]
+        line = f"{job.input}: {text}"
+        into = notes if issubclass(w.category, _NOTE_CATEGORIES) else warned
+        if line not in into:
+            into.append(line)
+    neg = (stats or {}).get("negative_values") or 0
+    if neg and job.settings.pixels.negative == "keep" and not any("negative" in w for w in warned):
+        from shbake.conventions import NEGATIVE_WARN_FRACTION
+
+        notes.append(
+            f"{job.input}: kept {neg} negative values down to {stats['min_value']:.4g} "
+            f"(within {100 * NEGATIVE_WARN_FRACTION:g}% of the mean radiance, so not a "
+            "warning: lossy compression or filtering; --negative clamp sets them to 0)"
+        )
+    return warned, notes
+
+
 # --------------------------------------------------------------------------- outputs
 
 
-def _write_preview(path: str, cs, local_input: str, settings: BakeSettings) -> None:
-    """Source and irradiance side by side, each tone-mapped (:mod:`shbake.preview`)."""
-    import dataclasses
-
-    from shbake.outputs import preview_panels, source_panel
-    from shbake.preview import DEFAULT_PREVIEW_WIDTH, write_preview
-    from shbake.render import output_chromaticities
-
-    w = DEFAULT_PREVIEW_WIDTH
-    read = dataclasses.replace(settings.read, layout=cs.source.get("layout", "latlong"))
-    src, _ = source_panel(local_input, read, settings.pixels, w, w // 2)
-    chroma = cs.source.get("chromaticities")
-    chroma = [tuple(chroma) if chroma else None, output_chromaticities(cs)]
-    write_preview(path, preview_panels(cs, "irradiance", w, None, src), chromaticities=chroma)
-
-
-def _write_outputs(job: Job, cs, out: _Out, local_input: str) -> list[str]:
-    """Write the requested outputs, coeffs.json last; return the paths written."""
+def _write_outputs(job: Job, pr, out: _Out, local_input: str, timings: dict):
+    """The job's outputs: computed as ``shbake project`` computes them
+    (:func:`shbake.outputs.project_outputs`: the irradiance map, the labelled preview
+    of the source beside the irradiance, the ringing report, its measured remedies),
+    before anything is written; then written, coeffs.json last.  Returns the paths
+    written and the :class:`~shbake.outputs.ProjectOutputs`."""
     from shbake.io.coeffs import write_coeffs
+    from shbake.outputs import project_outputs
+    from shbake.preview import DEFAULT_PREVIEW_WIDTH
 
     o = job.output_options
     final = job.outputs
@@ -286,33 +348,30 @@ def _write_outputs(job: Job, cs, out: _Out, local_input: str) -> list[str]:
                 f"{final['coeffs']}: cannot make its folder ({e.strerror or e})"
             ) from None
     try:
-        order = [k for k in ("irradiance_map", "preview", "coeffs") if k in final]
-        for kind in order:
-            target = local[kind]
-            if kind == "irradiance_map":
-                from shbake.render import write_map
-
-                spec = o.irradiance_map
-                write_map(
-                    target,
-                    cs,
-                    quantity="irradiance",
-                    width=spec.width,
-                    height=spec.height,
-                    cube=spec.cube,
-                    half=o.half,
-                )
-            elif kind == "preview":
-                _write_preview(target, cs, local_input, job.settings)
-            else:
-                write_coeffs(cs, target)
+        t = time.perf_counter()
+        extras = project_outputs(
+            pr,
+            local_input,
+            irradiance_map=local.get("irradiance_map"),
+            map_size=o.irradiance_map,
+            quantity="irradiance",
+            half=o.half,
+            preview=local.get("preview"),
+            preview_width=DEFAULT_PREVIEW_WIDTH,
+        )
+        timings["outputs"] = time.perf_counter() - t
+        t = time.perf_counter()
+        extras.write()  # the map and the preview; coeffs.json last: it marks a finished job
+        write_coeffs(pr.coeffs, local["coeffs"])
+        for kind in [k for k in ("irradiance_map", "preview", "coeffs") if k in final]:
             if out.remote:
-                _upload(out.fs, target, _fs(final[kind])[1])
+                _upload(out.fs, local[kind], _fs(final[kind])[1])
             written.append(final[kind])
+        timings["write"] = time.perf_counter() - t
     finally:
         if stage:
             shutil.rmtree(stage, ignore_errors=True)
-    return written
+    return written, extras
 
 
 # --------------------------------------------------------------------------- running it
@@ -329,6 +388,7 @@ def _bake_job(job: Job, force: bool, *, catch: bool = True, measure: bool = Fals
         output_dir=job.output_dir,
         worker=f"{os.getpid()}@{socket.gethostname()}",
         peak_rss_kind="ru_maxrss since job start" if reset else "ru_maxrss of the process",
+        notes=list(job.notes),
     )
     timings = {}
     try:
@@ -342,25 +402,22 @@ def _bake_job(job: Job, force: bool, *, catch: bool = True, measure: bool = Fals
                 res.status, res.reason, res.coeffs = "skipped", "up to date", cs
             else:
                 res.reason = why
-                with warnings.catch_warnings(record=True) as caught:  # into the log
+                stats = None
+                with warnings.catch_warnings(record=True) as caught:  # sorted below
                     warnings.simplefilter("always")
                     try:
                         from shbake.pipeline import project_file
 
                         pr = project_file(local, job.settings)
                         timings.update(pr.timings)
-                        res.ringing = _timed_ringing(res, pr.coeffs, timings)
-                        if res.ringing is not None:  # the file records it, as project's do
-                            from shbake.render import ringing_record
-
-                            pr.coeffs.extra["ringing"] = ringing_record(res.ringing)
-                        t = time.perf_counter()
-                        res.written = _write_outputs(job, pr.coeffs, out, local)
-                        timings["write"] = time.perf_counter() - t
+                        stats = pr.stats
+                        res.written, extras = _write_outputs(job, pr, out, local, timings)
                     finally:
-                        caught = [" ".join(str(w.message).split()) for w in caught]
-                        res.warnings = caught + res.warnings
+                        warned, notes = _sort_warnings(caught, local, job, stats)
+                        res.warnings, res.notes = warned, res.notes + notes
                 res.coeffs = pr.coeffs
+                res.ringing = _with_rings(extras.report)
+                res.remedies = extras.remedies
                 res.status = "ok"
             if res.status == "skipped":
                 res.ringing = _timed_ringing(res, res.coeffs, timings)
@@ -424,21 +481,27 @@ def bake(
         ``working_space``, ``window`` (none, hann, lanczos, gauss, auto...)
         and ``window_width`` (as :func:`shbake.pipeline.project_file`); ``irradiance_map``
         (``"64x32"``, ``(64, 32)`` or ``"cube:32"``), ``half`` (a half-float
-        map), ``preview`` (write a preview PNG).
+        map; ``map_size`` is the same), ``preview`` (write the preview PNG: the
+        source beside the irradiance, labelled, as ``shbake project --preview``).
 
     Returns
     -------
     BakeResult
         ``.status``, ``.output_dir``, ``.outputs`` (every requested output's
-        path), ``.written``, ``.coeffs``, ``.ringing``; ``.summary()`` is a
-        one-line account (``sky.exr: ok: wrote sky.coeffs.json in /abs/dir``).
+        path), ``.written``, ``.coeffs``, ``.ringing``, ``.warnings``; ``.summary()``
+        is a one-line account (``sky.exr: ok: wrote sky.coeffs.json in /abs/dir``),
+        logged at INFO on the ``shbake.batch`` logger, and each of
+        ``.warning_lines()`` (the result is wrong: ringing, an 8-bit input...) at
+        WARNING, which Python shows on stderr even without a logging set-up.
     """
     path = os.fspath(path)
-    settings, outs = split_options(options, "bake")
+    settings, outs = split_options(_canonical(options, "bake"), "bake")
     src = _local(path)
     folder = os.getcwd() if output_dir is None else _local(os.fspath(output_dir))
     stem = _stem(name) if name else _name_for(src, None)
     job = Job(src, stem, folder, settings, outs)
     res = _bake_job(job, force, catch=not check)
     _logger.info("shbake.bake: %s", res.summary())
+    for line in res.warning_lines():  # never hidden: the result is wrong (logging's WARNING)
+        _logger.warning("%s", line)
     return res

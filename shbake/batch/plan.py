@@ -45,6 +45,7 @@ class Job:
     output_dir: str
     settings: BakeSettings = field(default_factory=BakeSettings)
     output_options: OutputOptions = field(default_factory=OutputOptions)
+    notes: tuple = ()  # for the log (a deprecated manifest key...)
 
     @property
     def outputs(self) -> dict:
@@ -122,7 +123,9 @@ def read_manifest(path: str) -> tuple[str, list[dict]]:
     Relative inputs are resolved against the manifest's folder, which is
     also the base of the output names.  An entry may give ``output``, the
     output stem relative to the output folder.  Blank lines are skipped.
-    Returns ``(base, entries)``.
+    Keys are the option names, ``-`` or ``_`` alike (``map_size`` is
+    ``irradiance_map``); ``previews`` asks for the preview, ``preview`` too,
+    with a deprecation note for the log (``notes``).  Returns ``(base, entries)``.
     """
     if path == "-":
         text, base = sys.stdin.read(), "."
@@ -163,7 +166,14 @@ def read_manifest(path: str) -> tuple[str, list[dict]]:
         inp_l = _local(inp)
         if not _is_remote(inp_l) and not os.path.isabs(inp_l):
             inp_l = _join(base, inp_l) if _is_remote(base) else os.path.join(base, inp_l)
-        entry = dict(d, input=inp_l, base=base, where=where)
+        entry = {k.replace("-", "_"): v for k, v in d.items()}
+        if "preview" in entry:  # batch's word is "previews" (--previews): one a map
+            entry = _canonical(entry, where)  # (both keys, with two values: an error)
+            entry["notes"] = [
+                f"{where}: the manifest key 'preview' is deprecated: write 'previews' "
+                "(one NAME.preview.png a map, as --previews)"
+            ]
+        entry.update(input=inp_l, base=base, where=where)
         entries.append(entry)
     if not entries:
         raise InputError(f"{path}: the manifest lists no jobs")
@@ -179,7 +189,7 @@ def plan_jobs(entries, output_dir: str, defaults: dict | None = None) -> list[Jo
     named relative to the common folder of all the plain paths.  Two jobs
     writing the same output are a :class:`UsageError`.
     """
-    defaults = dict(defaults or {})
+    defaults = _canonical(dict(defaults or {}), "options")
     entries = [e if isinstance(e, dict) else {"input": os.fspath(e)} for e in entries]
     plain = [_local(e["input"]) for e in entries if "base" not in e]
     local = [os.path.dirname(os.path.abspath(p)) for p in plain if not _is_remote(p)]
@@ -195,7 +205,8 @@ def plan_jobs(entries, output_dir: str, defaults: dict | None = None) -> list[Jo
     jobs, seen = [], {}
     for e in entries:
         where = e.get("where", e["input"])
-        opts = {k: v for k, v in e.items() if k not in ("input", "base", "output", "where")}
+        skip = ("input", "base", "output", "where", "notes")
+        opts = _canonical({k: v for k, v in e.items() if k not in skip}, where)
         settings, outs = split_options({**defaults, **opts}, where)
         name = e.get("output")
         if name:
@@ -210,8 +221,27 @@ def plan_jobs(entries, output_dir: str, defaults: dict | None = None) -> list[Jo
                 "(give one an 'output' name in a manifest)"
             )
         seen[name] = e["input"]
-        jobs.append(Job(_local(e["input"]), name, out_dir, settings, outs))
+        notes = tuple(e.get("notes") or ())
+        jobs.append(Job(_local(e["input"]), name, out_dir, settings, outs, notes))
     return jobs
+
+
+#: Batch's own spellings of options, as their settings names: ``previews`` (one preview a
+#: map; ``--previews``) is ``preview``, ``map_size`` (``--map-size``) is ``irradiance_map``.
+_SPELLINGS = {"previews": "preview", "map_size": "irradiance_map"}
+
+
+def _canonical(options: dict, where: str) -> dict:
+    """``options`` with batch's spellings (:data:`_SPELLINGS`) as the settings' names; the
+    two spellings of one option with different values are a :class:`UsageError`."""
+    out = {str(k).replace("-", "_"): v for k, v in options.items()}
+    for new, old in _SPELLINGS.items():
+        if new in out:
+            value = out.pop(new)
+            if old in out and out[old] != value:
+                raise UsageError(f"{where}: give '{new}' once ('{old}' is the same option)")
+            out[old] = value
+    return out
 
 
 def _inside(path: str, folder: str) -> bool:
@@ -245,7 +275,7 @@ def gather_inputs(patterns, manifest: str | None, output_dir: str) -> tuple[list
             entries.append({"input": path, "base": base})
     if manifest:
         _, lines = read_manifest(manifest)
-        entries += [{k.replace("-", "_"): v for k, v in e.items()} for e in lines]
+        entries += lines
     if not entries:
         raise InputError("no input files to bake")
     return entries, inside

@@ -33,7 +33,7 @@ from shbake.batch.job import (
     _bake_job,
 )
 from shbake.batch.log import LOG_NAME, _Log, _now
-from shbake.batch.plan import Job, plan_jobs
+from shbake.batch.plan import Job, _canonical, plan_jobs
 from shbake.batch.progress import _Progress
 from shbake.batch.storage import _is_remote, _join, _local
 from shbake.errors import OutputError, ShbakeError, UsageError
@@ -69,14 +69,22 @@ class BatchResult:
     @property
     def ringing(self) -> list:
         """The ok and skipped jobs whose irradiance is negative somewhere."""
-        return [r for r in self.results if r.rings]
+        return [r for r in self.results if r.ok and r.rings]
+
+    @property
+    def ringing_known(self) -> int:
+        """The ok and skipped jobs with a ringing report: what :attr:`ringing` is out of."""
+        return sum(1 for r in self.results if r.ok and r.ringing is not None)
 
     def _ringing_text(self) -> str:
-        known = sum(1 for r in self.results if r.ringing is not None)
+        known = self.ringing_known
         if not known:
             return ""
         k = len(self.ringing)
         what = " (negative irradiance: min and direction in the log)" if k else ""
+        unknown = sum(1 for r in self.results if r.ok) - known
+        if unknown:
+            what += f" ({unknown} ok or skipped without a ringing report: see the log)"
         return f"{k} of {known} ring{what}"
 
     @property
@@ -313,6 +321,7 @@ def run_jobs(
     log_path: str | None = None,
     progress: bool = False,
     echo_failures: bool = False,
+    echo_warnings: bool = False,
     on_result=None,
 ) -> BatchResult:
     """Run planned jobs in this process, a process pool or on Dask; log each one.
@@ -323,7 +332,9 @@ def run_jobs(
     ``scheduler`` (an address such as ``tcp://host:8786``) or ``client`` (a
     ``distributed.Client``) runs the jobs on Dask instead.
     ``progress`` shows a bar (terminal) or periodic lines on stderr,
-    ``echo_failures`` one line per failed job; ``on_result(result)`` is
+    ``echo_failures`` one line per failed job, ``echo_warnings`` one line per
+    warning that a baked job's result is wrong (:meth:`BakeResult.warning_lines`:
+    ringing, an 8-bit input, a missed tolerance...); ``on_result(result)`` is
     called in the driver as each job ends.  SIGINT and SIGTERM (when called
     from the main thread) stop the batch: nothing more is submitted, running
     jobs are ended (their temporary files removed), the jobs not done are
@@ -340,7 +351,7 @@ def run_jobs(
     results: dict[int, BakeResult] = {}
     started: set[int] = set()  # submitted or begun: not "not started" when stopped
     log = _Log(log_path)
-    prog = _Progress(len(jobs), progress, echo_failures)
+    prog = _Progress(len(jobs), progress, echo_failures, warnings=echo_warnings)
     if on_dask:
         mode = f"dask {scheduler or getattr(client, 'scheduler', '') or ''}".strip()
     elif n_jobs == 1 or len(jobs) <= 1 or (auto and len(jobs) < 4):
@@ -416,6 +427,7 @@ def run_jobs(
                 **c,
                 "not_started": batch.not_started,
                 "ringing": len(batch.ringing),
+                "ringing_of": batch.ringing_known,
                 "mode": batch.mode,
                 "exit_code": batch.exit_code,
                 "signal": signal.Signals(stop.signum).name if stop.signum else None,
@@ -497,15 +509,51 @@ def _signal_workers(pool) -> None:
             os.kill(proc.pid, signal.SIGTERM)
 
 
+#: How long :meth:`_Warmup.close` waits, at most, for a pool whose workers are being
+#: started (milliseconds once the forkserver runs: see :class:`_Warmup`).
+POOL_START_TIMEOUT = 30.0
+
+
+def _noop() -> None:
+    """What the forkserver's first process runs (module level: pickled by name)."""
+
+
+def _start_forkserver(ctx) -> None:
+    """Start the forkserver and wait until it serves, through a process that holds nothing
+    of this one (no queue, no semaphore): the server imports numpy, OpenEXR and shbake
+    before it forks anything, so this is nearly all of a pool's start-up.  A batch may
+    end, and this process exit, at any point of it without a worker failing (the
+    process, if forked, runs :func:`_noop` alone).  Nothing to do for ``spawn``."""
+    if ctx.get_start_method() != "forkserver":
+        return
+    p = ctx.Process(target=_noop, name="shbake-forkserver-start", daemon=True)
+    p.start()
+    p.join()
+    with contextlib.suppress(ValueError):
+        p.close()
+
+
 class _Warmup:
     """A process pool started in a helper thread while this process bakes on.
 
-    Starting a pool takes a few tenths of a second (the forkserver imports
-    numpy, OpenEXR and shbake, then forks the workers), nearly all of it in
+    Starting a pool takes a few tenths of a second, nearly all of it in
     other processes, on CPUs this process does not use: the driver's helper
-    thread only waits on a socket.  ``ready`` is set once every worker has
-    run a no-op (or the start failed: ``error``): a pool shut down while a
-    worker still starts would leave that worker failing on the gone queue.
+    thread only waits on a socket.  It goes in two stages:
+
+    1. ``server``: the forkserver is started and waited for
+       (:func:`_start_forkserver`); this is the slow part, and it involves no
+       pool, so the batch never waits for it: a batch that ends meanwhile marks
+       the warm-up abandoned and the thread stops after it;
+    2. ``pool``: the pool is made and each worker runs a no-op (a few
+       milliseconds each, the server being up).  A worker starts by unpickling
+       the pool's queues, whose semaphores this process unlinks when the pool is
+       shut down or the process exits: a worker still starting then dies with
+       a ``FileNotFoundError`` traceback on stderr.  So :meth:`close` waits for
+       this stage to end (at most :data:`POOL_START_TIMEOUT`) before the pool
+       is ended, and the batch never returns with a worker half started.
+
+    ``ready`` is set once every worker has run the no-op (or the start failed:
+    ``error``, or it was abandoned before the pool was made).
     """
 
     def __init__(self, workers: int, decode_threads: int, on_ready=None):
@@ -515,6 +563,7 @@ class _Warmup:
         self.ready = threading.Event()
         self.lock = threading.Lock()
         self.abandoned = False
+        self.stage = "server"  # then "pool", then "done"
         self.on_ready = on_ready  # called in the start thread once up (takes the pool or not)
         self.thread = threading.Thread(
             target=self._start, args=(decode_threads,), name="shbake-pool-start", daemon=True
@@ -524,21 +573,29 @@ class _Warmup:
     def _start(self, decode_threads: int) -> None:
         pool = None
         try:
-            pool = _make_pool(self.workers, decode_threads)
-            pids = set()
-            for _ in range(100):  # until every worker has run one (is past its start)
-                pids |= {f.result() for f in [pool.submit(_pid) for _ in range(self.workers)]}
-                if len(pids) >= self.workers:
-                    break
+            _start_forkserver(_pool_context())
+            with self.lock:
+                if not self.abandoned:
+                    self.stage = "pool"
+            if self.stage == "pool":
+                pool = _make_pool(self.workers, decode_threads)
+                pids = set()
+                for _ in range(100):  # until every worker has run one (is past its start)
+                    futures = [pool.submit(_pid) for _ in range(self.workers)]
+                    pids |= {f.result() for f in futures}
+                    if len(pids) >= self.workers:
+                        break
         except BaseException as e:  # noqa: BLE001 - reported by the driver
             self.error = e
         with self.lock:
             self.pool = pool
+            self.stage = "done"
             self.ready.set()
             abandoned = self.abandoned
         if abandoned:
+            pool = self.take()
             if pool is not None:  # nobody wants it any more
-                _end_pool(self.take() or pool, False)
+                _end_pool(pool, False)
         elif self.on_ready is not None:
             self.on_ready(self)
 
@@ -549,11 +606,15 @@ class _Warmup:
         return pool
 
     def close(self, stopped: bool = False) -> None:
-        """Stop the pool if nobody took it; one still starting ends itself when up
-        (the batch does not wait for it)."""
+        """Stop the pool if nobody took it.  While the forkserver starts nothing waits
+        (the thread stops after it); while the workers start, this waits for them and
+        the thread ends the pool, so no worker is left half started."""
         with self.lock:
             self.abandoned = True
-            pool, self.pool = self.pool, None
+            starting = self.stage == "pool"
+        if starting and threading.current_thread() is not self.thread:
+            self.thread.join(POOL_START_TIMEOUT)
+        pool = self.take()
         if pool is not None:
             _end_pool(pool, stopped)
 
@@ -635,12 +696,13 @@ def _run_auto(jobs, force, workers: int, stop: _Stop, done, started, to_pool, st
     on; a batch whose local inputs hold :data:`EAGER_POOL_BYTES` or more
     starts it with its first job.  Once the pool is up, if two jobs still
     wait, its workers take jobs from the same queue (:class:`_Helpers`) until
-    it is empty; else the pool is stopped.  This process never waits for a
-    pool to start (one still starting when the batch ends ends itself) and
-    never stops baking: a short batch is exactly ``--jobs 1``.  Every baker
-    decodes with (CPUs / bakers) threads: the workers from their start, this
-    process (unless ``shbake.io.images.DECODE_THREADS`` is set) from when they
-    join, every core before.
+    it is empty; else the pool is stopped.  This process never waits for the
+    forkserver to start (a warm-up still at it when the batch ends stops after
+    it), only, at the end of the batch, for workers being started (milliseconds:
+    :class:`_Warmup`), and never stops baking: a short batch is ``--jobs 1``.
+    Every baker decodes with (CPUs / bakers) threads: the workers from their
+    start, this process (unless ``shbake.io.images.DECODE_THREADS`` is set) from
+    when they join, every core before.
     """
     import queue
 
@@ -651,7 +713,7 @@ def _run_auto(jobs, force, workers: int, stop: _Stop, done, started, to_pool, st
     results = queue.SimpleQueue()  # (index, result) or ("pool", to_pool's arguments)
     recent = deque(maxlen=3)
     own_threads = images.DECODE_THREADS
-    box = {"helpers": None, "closed": False, "why": "the rest was too short"}
+    box = {"helpers": None, "closed": False, "why": _TOO_SHORT}
     box_lock = threading.Lock()
 
     def adopt(warm: _Warmup) -> bool:
@@ -731,6 +793,8 @@ def _run_auto(jobs, force, workers: int, stop: _Stop, done, started, to_pool, st
             drain(block=True)  # the workers' last jobs
         drain()
         if helpers is None:
+            if warm is not None and box["why"] == _TOO_SHORT:
+                box["why"] = "the batch ended before the pool was up"
             state["mode"] = f"in-process (no pool: {box['why']})"
     finally:
         with box_lock:
@@ -742,6 +806,9 @@ def _run_auto(jobs, force, workers: int, stop: _Stop, done, started, to_pool, st
         drain()
         if warm is not None:
             warm.close(stop.stopped)
+
+
+_TOO_SHORT = "the rest was too short"
 
 
 def _input_bytes(jobs) -> int:
@@ -934,6 +1001,7 @@ def bake_many(
     log: bool | str = True,
     progress: bool = False,
     echo_failures: bool = False,
+    echo_warnings: bool = False,
     settings: BakeSettings | None = None,
     outputs: OutputOptions | None = None,
     **options,
@@ -960,8 +1028,11 @@ def bake_many(
         Redo jobs whose outputs are up to date.
     log : bool or str
         Append to ``<output_dir>/shbake-batch.jsonl`` (True), another path, or no log.
-    progress, echo_failures : bool
-        Show progress on stderr; print one line per failed job.
+    progress, echo_failures, echo_warnings : bool
+        Show progress on stderr; print one line per failed job; print one line per
+        warning that a baked job's result is wrong (ringing, an 8-bit input, a missed
+        ``--tolerance``...: :meth:`BakeResult.warning_lines`; ``shbake batch`` does,
+        also with ``--quiet``).  Either way they are in the log and the results.
     settings, outputs : optional
         Defaults for every job (:class:`shbake.settings.BakeSettings`,
         :class:`shbake.settings.OutputOptions`); ``**options`` (the options of
@@ -982,7 +1053,7 @@ def bake_many(
         entries.append(e)
     defaults = (settings or BakeSettings()).as_mapping()
     defaults.update((outputs or OutputOptions()).as_mapping())
-    planned = plan_jobs(entries, output_dir, {**defaults, **options})
+    planned = plan_jobs(entries, output_dir, {**defaults, **_canonical(options, "bake_many")})
     out = _local(os.fspath(output_dir))
     log_path = (_join(out, LOG_NAME) if log is True else os.fspath(log)) if log else None
     if not _is_remote(out):
@@ -999,4 +1070,5 @@ def bake_many(
         log_path=log_path,
         progress=progress,
         echo_failures=echo_failures,
+        echo_warnings=echo_warnings,
     )

@@ -2,12 +2,15 @@
 
 Both choices steer by the relative RMS irradiance error on luminance
 (:mod:`shbake.core.truncation` defines it and bounds it); neither needs a
-brute-force pass.
+brute-force pass, except where ``--order auto`` measures (below).
 
 * :func:`choose_order` — the smallest order whose *predicted* (upper-bound)
   error is within the tolerance, from one projection of a few extra bands and
   the map's ``∫L²`` and ``∫|L|``.  Bands with ``A_l = 0`` never count, so for
   irradiance the answer is never 4, 6 or 8.
+* :func:`measured_order_errors` — where the bound is loose, the measured
+  error of every order against a brute-force truth of the map's energy-exact
+  downsample to at most :data:`MEASURE_WIDTH` texels wide (cheap: tens of ms).
 * :func:`choose_latlong_level` — the coarsest level of an energy-exact 2×2
   pyramid (:mod:`shbake.core.resample`) whose projection stays within the
   remaining budget of the full-resolution result.  The error of level ``k``
@@ -31,12 +34,77 @@ from shbake.core.resample import can_downsample, downsample_latlong
 from shbake.core.truncation import predict_irradiance_error
 
 __all__ = [
+    "MEASURE_WIDTH",
+    "measured_order_errors",
     "luminance_moments_latlong",
     "irradiance_difference",
     "choose_order",
     "choose_latlong_level",
     "LevelChoice",
 ]
+
+
+#: ``--order auto`` measures against the brute-force irradiance of the map downsampled
+#: (energy-exact 2×2 steps, :func:`shbake.core.resample.downsample_latlong`) to at most this
+#: width.  The irradiance is a cosine-smoothed integral, so the truth hardly moves: on the
+#: shared 1024×512 HDRIs and the sunny asset the 512×256 truth is within 1.1e-5 to 8.4e-5 of
+#: the full map's (relative RMS of the mean, 64×32 normals), 1e-4 at 256×128, while its
+#: ring FFT costs 26–66 ms instead of 264 ms (1.7 s at 2K, 7 s at 4K).
+MEASURE_WIDTH = 512
+
+
+def measured_order_errors(
+    radiance: np.ndarray,
+    planes,
+    luminance,
+    *,
+    normals: tuple[int, int] = (64, 32),
+    max_width: int = MEASURE_WIDTH,
+) -> tuple[dict[int, float], dict]:
+    """Relative RMS irradiance error on luminance of every order of ``radiance``, measured.
+
+    Parameters
+    ----------
+    radiance : ndarray, shape ``(N², C)``
+        The full map's projection; order ``k`` is its first ``k²`` rows, and
+        its irradiance ``E_lm = A_l L_lm`` (Ramamoorthi & Hanrahan 2001).
+    planes : list of C ``(H, W)`` arrays
+        The lat-long map, or a level of its energy-exact pyramid; it is
+        downsampled further while wider than ``max_width`` and its size is even.
+    luminance : sequence of C floats
+        The channel weights of the error.
+    normals : (width, height)
+        The lat-long grid of normals the error is measured on (as ``verify``).
+
+    Returns
+    -------
+    (errors, record)
+        ``errors`` maps each order ``1..N`` to its error
+        (:func:`shbake.core.reference.relative_rms_error`); ``record`` names
+        the truth: ``width``, ``height`` and ``method`` (``ring-fft`` or
+        ``direct``).
+    """
+    from shbake.core.basis import sh_eval
+    from shbake.core.lobe import radiance_to_irradiance
+    from shbake.core.reference import map_irradiance, normal_grid, relative_rms_error
+
+    cur = list(planes)
+    h, w = cur[0].shape
+    while w > max_width and w % 2 == 0 and h % 2 == 0:
+        cur = [downsample_latlong(p) for p in cur]
+        h, w = cur[0].shape
+    wn, hn = normals
+    nrm, wts = normal_grid(wn, hn)
+    truth, method = map_irradiance(np.stack(cur, axis=-1), "latlong", wn, hn)
+    truth = truth.reshape(len(nrm), -1)
+    top = math.isqrt(len(radiance))
+    y = sh_eval(nrm, top)  # once: each order is a prefix of the bands
+    e_lm = radiance_to_irradiance(np.asarray(radiance, dtype=np.float64))
+    errors = {
+        k: relative_rms_error(y[:, : k * k] @ e_lm[: k * k], truth, wts, tuple(luminance))
+        for k in range(1, top + 1)
+    }
+    return errors, {"width": int(w), "height": int(h), "method": method}
 
 
 def luminance_moments_latlong(planes, luminance, row_solid_angles) -> tuple[float, float]:
