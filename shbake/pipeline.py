@@ -31,10 +31,12 @@ from shbake.core.projection import (
     project_latlong,
 )
 from shbake.core.selection import (
+    MEASURE_WIDTH,
     choose_latlong_level,
     choose_order,
     irradiance_difference,
     luminance_moments_latlong,
+    measured_order_errors,
 )
 from shbake.core.truncation import irradiance_order
 from shbake.core.windows import apply_window, resolve_window
@@ -178,11 +180,20 @@ def _cube_rows(proj, layout: str, s: int, y0: int, planes) -> None:
         proj.add_face_rows(face, start, part)
 
 
-def _stream_project(env: EnvMap, n: int) -> tuple[np.ndarray, float]:
-    """Project a streamed map a block of rows at a time; return (radiance, read seconds)."""
+def _stream_project(env: EnvMap, n: int, keep_width: int | None = None):
+    """Project a streamed map a block of rows at a time.
+
+    Returns ``(radiance, read seconds, kept planes or None)``.  With ``keep_width``
+    a lat-long map is also downsampled as it streams (:class:`_KeptLevel`) to the
+    first level of its energy-exact pyramid at most that wide, which ``--order auto``
+    measures against (the same planes, bit for bit, as downsampling it whole).
+    """
     w, h, c, layout = env.width, env.height, len(env.channels), env.layout
+    keep = None
     if layout == layouts.LATLONG:
         proj = LatLongProjector(w, h, n)
+        if keep_width is not None:
+            keep = _KeptLevel(w, h, c, keep_width)
     else:
         s = {"cube-strip": w, "cross-h": w // 4, "cross-v": w // 3}[layout]
         proj = CubeProjector(s, n, layout)
@@ -192,12 +203,44 @@ def _stream_project(env: EnvMap, n: int) -> tuple[np.ndarray, float]:
             proj.add_rows(start, [np.stack([p[ci] for _, p in blocks]) for ci in range(c)])
         elif layout == layouts.LATLONG:
             proj.add_rows(start, blocks[0][1])
+            if keep is not None:
+                keep.add_rows(start, blocks[0][1])
         else:
             _cube_rows(proj, layout, s, start, blocks[0][1])
 
     proj.reset(c)
-    t_read = traverse(env, kernel, restart=lambda: proj.reset(c))
-    return proj.result(), t_read
+    align = keep.align if keep is not None else 1
+    t_read = traverse(env, kernel, restart=lambda: proj.reset(c), align=align)
+    return proj.result(), t_read, (keep.planes if keep is not None else None)
+
+
+class _KeptLevel:
+    """A lat-long level ``k`` of the energy-exact 2×2 pyramid, built from blocks of rows
+    (:func:`shbake.core.resample.downsample_latlong_rows`, ``k`` times; blocks a
+    multiple of ``2^k`` rows): the first level at most ``max_width`` wide, or the
+    coarsest exact one when a size turns odd first."""
+
+    def __init__(self, w: int, h: int, c: int, max_width: int):
+        from shbake.core.layouts import latlong_row_solid_angles
+
+        self.sizes = [(w, h)]
+        while w > max_width and w % 2 == 0 and h % 2 == 0:
+            w, h = w // 2, h // 2
+            self.sizes.append((w, h))
+        self.align = 1 << (len(self.sizes) - 1)
+        self.omegas = [latlong_row_solid_angles(sw, sh) for sw, sh in self.sizes[:-1]]
+        self.planes = [np.zeros((h, w)) for _ in range(c)]
+
+    def add_rows(self, start: int, rows) -> None:
+        from shbake.core.resample import downsample_latlong_rows
+
+        k = len(self.sizes) - 1
+        for plane, block in zip(self.planes, rows, strict=True):
+            cur, y = np.asarray(block, dtype=np.float64), start
+            for om in self.omegas:
+                cur = downsample_latlong_rows(cur, om[y : y + cur.shape[0]])
+                y //= 2
+            plane[start >> k : (start >> k) + cur.shape[0]] = cur
 
 
 def project_image(
@@ -214,8 +257,13 @@ def project_image(
     return project_cube(image, n, layout)
 
 
-def _auto_order(radiance, planes, env, tol, measure: bool = True):
-    """Pick the order from a projection of ``AUTO_PROJECT_ORDER`` bands (see project_file)."""
+def _auto_order(radiance, planes, env, tol, measure: bool = True, kept=None):
+    """Pick the order from a projection of ``AUTO_PROJECT_ORDER`` bands (see project_file).
+
+    ``planes``: the map as projected (``None`` when read in blocks); ``kept``: a level of
+    its pyramid kept while it streamed, measured against (never used for the bound: a
+    downsample has less ``∫L²`` than the map).
+    """
     layout, img = env.layout, env
     lum = _luminance_weights(img.chromaticities) if radiance.shape[1] == 3 else (1.0,)
     energy = power = None
@@ -246,48 +294,59 @@ def _auto_order(radiance, planes, env, tol, measure: bool = True):
         "met": bool(pred[n] <= tol),
         "chosen_by": "bound",
     }
-    if not prediction["met"] and measure:
-        # the bound cannot promise the tolerance: measure against brute force instead and
-        # take the smallest order (up to 16) whose measured error is within it
-        measured = _measured_errors(radiance, planes, env, lum)
+    if measure and (not prediction["met"] or n > 1):
+        # an order below the bound's choice may be within the tolerance (the bound is loose
+        # where the map has a sun: 1.05 to 13 times the truth on the shared maps), or none
+        # is promised: measure every order up to 16 against brute force and take the
+        # smallest whose measured error is within the tolerance
+        measured, truth = _measured_errors(radiance, planes if kept is None else kept, env, lum)
         if measured:
             within = [k for k, e in sorted(measured.items()) if e <= tol]
             n = within[0] if within else max(measured)
             prediction.update(
                 chosen_order=n,
-                chosen_by="measured (brute force, 64×32 normals)",
+                chosen_by=(
+                    f"measured (brute force of the map at {truth['width']}×{truth['height']}, "
+                    "64×32 normals)"
+                ),
                 measured={str(k): v for k, v in sorted(measured.items())},
+                truth=truth,
                 met=bool(within),
             )
     return radiance[: n * n], n, prediction
 
 
-def _measured_errors(radiance, planes, env, lum) -> dict[int, float]:
-    """Relative RMS irradiance error of every order 1..16 of ``radiance`` against the
-    brute-force truth of the map (:mod:`shbake.core.reference`), or ``{}`` when the truth
-    would be slow (a lat-long map whose width is not a multiple of 64, large cube maps)."""
-    from shbake.core.basis import sh_eval
-    from shbake.core.reference import map_irradiance, normal_grid, relative_rms_error, rings_apply
+def _measured_errors(radiance, planes, env, lum) -> tuple[dict[int, float], dict | None]:
+    """Relative RMS irradiance error of every order 1..16 of ``radiance`` against a
+    brute-force truth of the map (:mod:`shbake.core.reference`) and the truth's record.
 
-    nrm, wts = normal_grid(64, 32)
+    A lat-long map is measured on its energy-exact downsample to at most
+    :data:`~shbake.core.selection.MEASURE_WIDTH` wide
+    (:func:`~shbake.core.selection.measured_order_errors`); a cube map on its own texels
+    when it has at most 2^18 a face set (else ``({}, None)``: the direct sums would be
+    slow); ``planes`` ``None`` (nothing kept) gives ``({}, None)``.
+    """
+    if planes is None:
+        return {}, None
+    if env.layout == layouts.LATLONG:
+        return measured_order_errors(radiance, planes, lum)
+    from shbake.core.basis import sh_eval
+    from shbake.core.reference import map_irradiance, normal_grid, relative_rms_error
+
     pix = np.stack(planes, axis=-1)
-    slow = (
-        not rings_apply(pix.shape[1], 64)
-        if env.layout == layouts.LATLONG
-        else pix[..., 0].size > 1 << 18
-    )
-    if slow:
-        return {}
-    truth, _ = map_irradiance(pix, env.layout, 64, 32)
+    if pix[..., 0].size > 1 << 18:
+        return {}, None
+    nrm, wts = normal_grid(64, 32)
+    truth, method = map_irradiance(pix, env.layout, 64, 32)
     truth = truth.reshape(len(nrm), -1)
     top = order_of(radiance)
     y = sh_eval(nrm, top)  # once: each order is a prefix of the bands
     e_lm = radiance_to_irradiance(radiance)
-    out = {}
-    for k in range(1, top + 1):
-        e = y[:, : k * k] @ e_lm[: k * k]
-        out[k] = relative_rms_error(e, truth, wts, lum)
-    return out
+    out = {
+        k: relative_rms_error(y[:, : k * k] @ e_lm[: k * k], truth, wts, lum)
+        for k in range(1, top + 1)
+    }
+    return out, {"width": env.width, "height": env.height, "method": method}
 
 
 def _extract_lights(env: EnvMap, planes, radiance, n: int, s: BakeSettings, tol):
@@ -458,7 +517,8 @@ def _choose_mip_level(env: EnvMap, order: int, budget: float, min_height: int = 
 def _project(env: EnvMap, s: BakeSettings, n: int, t0: float):
     """Project ``env`` at order ``n`` as ``s`` says.
 
-    Returns ``(radiance, planes or None, resolution record or None, time the read ended)``;
+    Returns ``(radiance, planes or None, resolution record or None, time the read ended,
+    kept level or None)`` (:func:`_stream_project`);
     ``env.stats`` holds the scanned statistics afterwards.
     """
     lat = env.layout == layouts.LATLONG
@@ -467,10 +527,11 @@ def _project(env: EnvMap, s: BakeSettings, n: int, t0: float):
         mip = _choose_mip_level(env, n, budget) if not s.read.level else None
         if mip is not None:  # a coarser level of the file itself meets the budget
             radiance, planes, env.stats, info = mip
-            return radiance, planes, info, time.perf_counter()
-    if env.streamed:
-        radiance, t_in = _stream_project(env, n)
-        return radiance, None, None, t0 + t_in
+            return radiance, planes, info, time.perf_counter(), None
+    if env.streamed:  # --order auto keeps a small level of the map to measure against
+        keep = MEASURE_WIDTH if s.auto_order and s.lights == 0 else None
+        radiance, t_in, kept = _stream_project(env, n, keep)
+        return radiance, None, None, t0 + t_in, kept
     planes = env.load().planes
     t_read = time.perf_counter()
     if s.resolution == "auto" and lat:
@@ -485,8 +546,8 @@ def _project(env: EnvMap, s: BakeSettings, n: int, t0: float):
             "budget": budget,
             "estimated_error": {str(k): v for k, v in sorted(choice.estimates.items())},
         }
-        return choice.radiance, choice.planes, info, t_read
-    return project_image(planes, n, env.layout), planes, None, t_read
+        return choice.radiance, choice.planes, info, t_read, None
+    return project_image(planes, n, env.layout), planes, None, t_read, None
 
 
 def project_file(path: str, settings=None, /, **options) -> ProjectResult:
@@ -564,7 +625,7 @@ def project_file(path: str, settings=None, /, **options) -> ProjectResult:
     n_proj = AUTO_PROJECT_ORDER if s.auto_order or s.lights != 0 else n
     t0 = time.perf_counter()
     with open_envmap(path, s.read, s.pixels, decode=False) as env:
-        radiance, planes, res_info, t_read = _project(env, s, n_proj, t0)
+        radiance, planes, res_info, t_read, kept = _project(env, s, n_proj, t0)
     stats = env.stats
     sha = env.sha256()
     prediction = lights = None
@@ -572,16 +633,17 @@ def project_file(path: str, settings=None, /, **options) -> ProjectResult:
     if s.lights != 0:
         radiance, n, lights, prediction = _extract_lights(env, planes, radiance, n, s, tol)
     elif s.auto_order:
-        measure = planes is not None and res_info is None  # the truth of the full map
-        radiance, n, prediction = _auto_order(radiance, planes, env, tol, measure)
+        # the truth of the full map (or of the level kept while it streamed)
+        measure = (planes is not None or kept is not None) and res_info is None
+        radiance, n, prediction = _auto_order(radiance, planes, env, tol, measure, kept)
     if prediction is not None and not prediction["met"]:
         msg = (
             f"{path}: no order up to {n} meets --tolerance {100 * tol:.3g}% "
-            f"({prediction['chosen_by']}); order {n} is written"
+            f"({prediction['chosen_by']})"
         )
         if s.strict:
-            raise ToleranceError(msg)
-        warnings.warn(msg, stacklevel=2)
+            raise ToleranceError(msg + "; nothing is written (--strict)")
+        warnings.warn(msg + f"; order {n} is written", stacklevel=2)
     t_proj = time.perf_counter()
     mean = (
         float(np.mean(radiance[0])) * _Y00

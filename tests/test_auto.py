@@ -53,7 +53,9 @@ def test_auto_order_cli_is_deterministic_and_says_what_it_chose(tmp_path):
     assert a.returncode == 0 and b.returncode == 0
     assert a.stdout == b.stdout
     d = json.loads(a.stdout)
-    assert f"order {d['order']} (auto: predicted error" in a.stderr
+    # the bound picks an order whose predecessor it cannot promise: the choice is measured
+    got = d["prediction"]["measured"][str(d["order"])]
+    assert f"order {d['order']} (auto: measured error {100 * got:.3g}%, within 5%)" in a.stderr
     bad = run("project", asset("sky_latlong.exr"), "--order", "seven")
     assert bad.returncode == 2 and "auto" in bad.stderr
 

@@ -59,10 +59,46 @@ def test_a_real_miss_warns_and_strict_exits_6():
         project_file(SKY, 3, strict=True)
 
 
-def test_a_bound_that_holds_is_used_as_it_is():
+def test_an_order_below_the_bounds_choice_is_taken_when_measured_within():
+    """The bound picks an order whose predecessor's bound is above the tolerance: every
+    order is measured and the smallest within is written, never above the bound's pick."""
     res = project_file(asset("soft_latlong.exr"), "auto", tolerance=0.01)
     pred = res.coeffs.extra["prediction"]
-    assert pred["chosen_by"] == "bound" and pred["met"] and "measured" not in pred
+    bound = {int(k): v for k, v in pred["predicted"].items()}
+    by_bound = min(k for k, v in bound.items() if v <= 0.01)
+    measured = {int(k): v for k, v in pred["measured"].items()}
+    n = res.coeffs.order
+    assert pred["chosen_by"].startswith("measured") and pred["met"]
+    assert n <= by_bound and measured[n] <= 0.01
+    assert all(measured[k] > 0.01 for k in measured if k < n)
+    # a map no wider than MEASURE_WIDTH is its own truth
+    assert pred["truth"] == {"width": res.width, "height": res.height, "method": "ring-fft"}
+    # the measured figure is what verify finds for the written coefficients
+    v = verify(asset("soft_latlong.exr"), res.coeffs)["coefficients"]["relative_rms_error"]
+    assert abs(v - measured[n]) < 1e-9
+
+
+def test_order_1_by_the_bound_is_not_measured():
+    res = project_file(asset("soft_latlong.exr"), "auto", tolerance=0.9)
+    pred = res.coeffs.extra["prediction"]
+    assert res.coeffs.order == 1 and pred["chosen_by"] == "bound" and "measured" not in pred
+
+
+def test_a_map_read_in_blocks_is_measured_alike(tmp_path):
+    """--order auto on a 1024×512 map read in blocks keeps its 512×256 level as it streams:
+    the measured errors are those of the map read whole, bit for bit."""
+    import numpy as np
+    from conftest import sun_sky
+
+    from shbake.io.images import write_image
+
+    p = str(tmp_path / "sun.exr")
+    write_image(p, sun_sky(1024, 512, radius_deg=1.0, ratio=20.0).astype(np.float32))
+    whole = project_file(p, "auto", tolerance=0.005).coeffs.extra["prediction"]
+    blocks = project_file(p, "auto", tolerance=0.005, memory_limit="1M").coeffs.extra["prediction"]
+    assert whole["truth"] == blocks["truth"] == {"width": 512, "height": 256, "method": "ring-fft"}
+    assert whole["measured"] == blocks["measured"]
+    assert whole["chosen_order"] == blocks["chosen_order"]
 
 
 @pytest.mark.parametrize("radius_deg", [0.6, 3.0])
