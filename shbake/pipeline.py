@@ -357,7 +357,11 @@ def _extract_lights(env: EnvMap, planes, radiance, n: int, s: BakeSettings, tol)
     is tried and the model with the fewest stored numbers (``order² C + 7``
     per RGB light) whose predicted error is within the tolerance is kept.
     """
-    from shbake.core.lights import DEFAULT_THRESHOLD_FACTORS, choose_lights, stored_numbers
+    from shbake.core.lights import (
+        DEFAULT_THRESHOLD_FACTORS,
+        choose_lights_orders,
+        stored_numbers,
+    )
 
     nch = len(env.channels)
     lum = _luminance_weights(env.chromaticities) if nch == 3 else None
@@ -374,16 +378,16 @@ def _extract_lights(env: EnvMap, planes, radiance, n: int, s: BakeSettings, tol)
     else:
         image = _lights_image(env, planes)
 
-    def choose(order):
-        return choose_lights(
-            image, radiance, order, layout=env.layout, luminance=lum, count=count,
+    def choose(orders):  # every order from one scan of the thresholds
+        return choose_lights_orders(
+            image, radiance, orders, layout=env.layout, luminance=lum, count=count,
             factors=factors, bright=bright,
         )  # fmt: skip
 
     nch = radiance.shape[1]
     prediction = None
     if s.auto_order:
-        tried = {k: choose(k) for k in range(1, AUTO_MAX_ORDER + 1)}
+        tried = choose(range(1, AUTO_MAX_ORDER + 1))
         numbers = {k: stored_numbers(k, nch, len(c.lights)) for k, c in tried.items()}
         within = [k for k, c in tried.items() if c.predicted_error <= tol]
         n = min(within, key=lambda k: (numbers[k], k)) if within else AUTO_MAX_ORDER
@@ -402,7 +406,7 @@ def _extract_lights(env: EnvMap, planes, radiance, n: int, s: BakeSettings, tol)
         }
         choice = tried[n]
     else:
-        choice = choose(n)
+        choice = choose((n,))[n]
     record = {
         "mode": "auto" if count is None else "given",
         "threshold": choice.threshold,
@@ -514,6 +518,37 @@ def _choose_mip_level(env: EnvMap, order: int, budget: float, min_height: int = 
     return radiance, planes, stats, info
 
 
+def _warm_tables(env: EnvMap, n: int, s: BakeSettings):
+    """Build the lat-long projection's weight tables for ``n`` bands (and, with
+    ``--lights``, the truncation bound's tail factor) on a helper thread while the map
+    decodes: the decoder runs without the GIL, and an order-16 table is ~10–30 ms of
+    numpy in a fresh process.  The tables are the cached ones the projection then
+    reads (:func:`shbake.core.projection.latlong_row_weights`,
+    :func:`~shbake.core.projection.latlong_column_weights`), so the result is the same;
+    a failure here only means the projection builds them itself.  Returns the
+    started thread (join it before projecting)."""
+    import threading
+
+    from shbake.core import projection
+
+    w, h = env.width, env.height
+
+    def build():
+        try:
+            projection.latlong_row_weights(h, n)
+            projection.latlong_column_weights(w, n)
+            if s.lights != 0:
+                from shbake.core.truncation import tail_power_factor
+
+                tail_power_factor(n)
+        except Exception:  # noqa: BLE001 - the projection will build (and report) it itself
+            pass
+
+    t = threading.Thread(target=build, name="shbake-tables", daemon=True)
+    t.start()
+    return t
+
+
 def _project(env: EnvMap, s: BakeSettings, n: int, t0: float):
     """Project ``env`` at order ``n`` as ``s`` says.
 
@@ -532,8 +567,11 @@ def _project(env: EnvMap, s: BakeSettings, n: int, t0: float):
         keep = MEASURE_WIDTH if s.auto_order and s.lights == 0 else None
         radiance, t_in, kept = _stream_project(env, n, keep)
         return radiance, None, None, t0 + t_in, kept
+    warm = _warm_tables(env, n, s) if lat and s.resolution != "auto" else None
     planes = env.load().planes
     t_read = time.perf_counter()
+    if warm is not None:
+        warm.join()
     if s.resolution == "auto" and lat:
         choice = choose_latlong_level(
             planes, n, budget, luminance=_luminance_weights(env.chromaticities)

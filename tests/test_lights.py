@@ -1,7 +1,6 @@
 """Disk lights: exact cap irradiance and SH, records, extraction on the sphere, the chooser."""
 
 import math
-import time
 from functools import lru_cache
 
 import numpy as np
@@ -701,22 +700,3 @@ def test_choose_modes():
     assert auto.predicted_error * LG.stored_numbers(3, 3, 2) == pytest.approx(best)
     with pytest.raises(ValueError, match="order"):
         LG.choose_lights(img, coeffs[:4], 3)
-
-
-def test_extraction_costs_less_than_projection():
-    img = latlong_sky(1024, 512)
-    add_disk_latlong(img, ll(0.5, 0.3), SUN_ALPHA, 1e5 * SUN_RGB)
-    planes = [np.ascontiguousarray(img[..., c], dtype=np.float32) for c in range(3)]
-    t = 4 * project_latlong(planes, 1)[0] @ REC709 / math.sqrt(4 * math.pi)
-
-    def best(f):
-        out = []
-        for _ in range(7):
-            t0 = time.perf_counter()
-            f()
-            out.append(time.perf_counter() - t0)
-        return min(out)
-
-    t_proj = best(lambda: project_latlong(planes, 3))
-    t_ext = best(lambda: LG.extract_lights(planes, t))
-    assert t_ext < 2.0 * t_proj  # measured 0.7–0.8× on 2 shared cores

@@ -235,3 +235,122 @@ def test_optimal_costs_far_less_than_auto_hann(sky, order, floor, opt, hann):
     # and less than a tenth of what the weakest non-negative hann window costs
     assert o < 1.2 * f
     assert o - f < 0.1 * (hn - f)
+
+
+# --------------------------------------------------------------- without scipy
+
+
+def test_numpy_nnls_equals_scipy_nnls():
+    """Lawson–Hanson in numpy against scipy's on random and nearly rank-deficient problems:
+    the same fitted ``A x`` (unique, even where ``x`` is not) and residual, and the KKT
+    conditions (``x ≥ 0``, gradient ``≤ 0`` at the bound, ``= 0`` off it)."""
+    from scipy.optimize import nnls as scipy_nnls
+
+    from shbake.core.windows import nnls
+
+    rng = np.random.default_rng(2)
+    for it in range(300):
+        m, n = int(rng.integers(1, 25)), int(rng.integers(1, 50))
+        a = rng.normal(size=(m, n))
+        if it % 3 == 0:  # nearly parallel columns
+            a = a[:, :1] + 1e-3 * a
+        b = rng.normal(size=m) * 10.0 ** rng.uniform(-3, 3)
+        x, r = nnls(a, b, 1000)
+        xs, rs = scipy_nnls(a, b, maxiter=1000)
+        scale = np.abs(b).max()
+        np.testing.assert_allclose(a @ x, a @ xs, rtol=0, atol=1e-12 * scale)
+        assert r == pytest.approx(rs, rel=1e-10, abs=1e-12 * scale)
+        assert np.all(x >= 0)
+        g = a.T @ (b - a @ x)
+        assert np.all(g <= 1e-10 * scale * np.abs(a).sum())
+        assert np.all(np.abs(g[x > 0]) <= 1e-10 * scale * np.abs(a).sum())
+    assert nnls(np.ones((2, 1)), np.array([-1.0, -2.0]))[0][0] == 0.0
+
+
+def test_the_numpy_solver_fits_as_scipy_does():
+    """--window optimal keeps scipy's NNLS (its bytes unchanged); the numpy one gives the
+    same closest non-negative fit to the method's precision (the certified minimum and
+    the 2δ margin), and the ringing advice's figure to far better than its 3 digits."""
+    from shbake.core.ringing import ADVICE_FIT, window_costs
+
+    img = sun_sky()
+    for order in (3, 5):
+        e = radiance_to_irradiance(project_latlong(img, order))
+        fs, info_s = optimal_nonnegative(e)
+        fn, info_n = optimal_nonnegative(e, solver="numpy")
+        mean = e[0] * Y00
+        assert np.all(np.linalg.norm(fn - fs, axis=0) / math.sqrt(4 * math.pi) < 1e-6 * mean)
+        assert min(info_n["certified_minimum"]) >= -1e-9 * mean.max()
+        assert "scipy.optimize.nnls" in info_s["solver"]
+        assert "shbake.core.windows.nnls" in info_n["solver"]
+    lrad = project_latlong(img, 3)
+    cur = radiance_to_irradiance(lrad)
+    assert ADVICE_FIT["solver"] == "numpy"
+    ours = window_costs(lrad, ["R", "G", "B"], cur)["optimal"]["delta"]
+    fit, _ = optimal_nonnegative(cur, **dict(ADVICE_FIT, solver="scipy"))
+    lum = np.array([0.2126, 0.7152, 0.0722])
+    theirs = np.linalg.norm((fit - cur) @ lum) / math.sqrt(4 * math.pi) / ((cur[0] @ lum) * Y00)
+    assert ours == pytest.approx(theirs, rel=1e-6)
+
+
+def test_the_ringing_advice_does_not_import_scipy():
+    import subprocess
+    import sys
+
+    from tests.conftest import asset
+
+    code = (
+        "import sys\n"
+        "from shbake.pipeline import project_file\n"
+        "from shbake.render import remedies_for, ringing_report\n"
+        f"res = project_file({asset('sky_latlong.exr')!r}, 3)\n"
+        "cs = res.coeffs\n"
+        "report = ringing_report(cs.irradiance, cs.channels)\n"
+        "text = remedies_for(cs, report, res.advice['lights'])\n"
+        "assert '--window optimal' in text and '--lights auto' in text, text\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_lattice_prechecks_skip_only_searches_not_needed(monkeypatch):
+    """The lattice pre-checks reject only what the refined search would reject: with and
+    without them, the same auto window and the same closest non-negative fit (and record)
+    to the last bit."""
+    import shbake.core.windows as W
+
+    rng = np.random.default_rng(4)
+    cases = [project_latlong(sun_sky(), n) for n in (3, 5, 9)]
+    cases += [project_latlong(sun_sky(ratio=30.0, ground=0.02), 5)]
+    for _ in range(4):
+        c = rng.normal(size=(16, 3)) * 0.4
+        c[0] = 2.0
+        cases.append(c)
+    for kind in ("hann", "lanczos", "gauss"):
+        for c in cases:
+            fast = auto_window(c, kind)
+            monkeypatch.setattr(W, "_LATTICE_PRECHECK", False)
+            slow = auto_window(c, kind)
+            monkeypatch.setattr(W, "_LATTICE_PRECHECK", True)
+            np.testing.assert_array_equal(fast[0], slow[0])
+            assert fast[1] == slow[1]
+    for c in cases[:4]:
+        e = radiance_to_irradiance(c)
+        for kw in ({}, {"tolerance": 1e-4, "margin": 1e-4, "grid": 1024, "lowest": 64}):
+            fast, info = optimal_nonnegative(e, **kw)
+            monkeypatch.setattr(W, "_LATTICE_PRECHECK", False)
+            slow, info_slow = optimal_nonnegative(e, **kw)
+            monkeypatch.setattr(W, "_LATTICE_PRECHECK", True)
+            np.testing.assert_array_equal(fast, slow)
+            assert info["certified_minimum"] == info_slow["certified_minimum"]
+            assert info["iterations"] == info_slow["iterations"]
+
+
+def test_cross3_is_numpy_cross():
+    from shbake.core.windows import cross3
+
+    rng = np.random.default_rng(8)
+    a, b = rng.normal(size=(500, 3)), rng.normal(size=(500, 3))
+    np.testing.assert_array_equal(cross3(a, b), np.cross(a, b))
+    np.testing.assert_array_equal(cross3(a, b[0]), np.cross(a, b[0]))

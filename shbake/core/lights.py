@@ -38,7 +38,16 @@ Contents
 * :func:`light_model_error` — exact error of the disks against the texels
   they replace.
 * :func:`choose_lights` — threshold and number of lights by predicted error
-  per stored number (``--lights auto``), or a given threshold and count.
+  per stored number (``--lights auto``), or a given threshold and count;
+  :func:`choose_lights_orders` — the same for several orders from one scan
+  (``--order auto --lights auto``).
+
+The scan is cheap because it touches only the bright texels and works on them
+by rows and tiles: components join runs of a row (not texels), the excess SH
+is separable (per-row Fourier sums, then row integrals), and the model error's
+clamped-cosine sums take a tile its normal wholly sees or wholly misses as one
+moment (:meth:`_Grid.clamped_sums`); each is pinned to the direct computation
+in ``tests/test_lights_fast.py``.
 
 References
 ----------
@@ -71,8 +80,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from shbake.conventions import AUX_FROM_WORLD, REC709_LUMINANCE, check_order, order_of
-from shbake.core.basis import legendre_normalized, sh_eval, sh_linear_map_matrix
+from shbake.conventions import REC709_LUMINANCE, check_order, order_of
+from shbake.core.basis import sh_eval
 from shbake.core.layouts import (
     CUBE_LAYOUTS,
     LATLONG,
@@ -103,6 +112,7 @@ __all__ = [
     "light_model_error",
     "LightChoice",
     "choose_lights",
+    "choose_lights_orders",
 ]
 
 #: Largest number of lights ``--lights auto`` keeps.
@@ -201,7 +211,12 @@ def cap_irradiance(normals, direction, angular_radius: float) -> np.ndarray:
         raise ValueError(f"normals must have shape (..., 3), got {n.shape}")
     flat = n.reshape(-1, 3)
     g = flat @ d
-    sb = np.linalg.norm(np.cross(flat, d), axis=1)
+    # sin β = |n × d|, written out: what np.cross and norm compute, bit for bit, without
+    # their per-call overhead (this runs for every light at every step of a minimum search)
+    c0 = flat[:, 1] * d[2] - flat[:, 2] * d[1]
+    c1 = flat[:, 2] * d[0] - flat[:, 0] * d[2]
+    c2 = flat[:, 0] * d[1] - flat[:, 1] * d[0]
+    sb = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
     if a <= 0.5 * math.pi:
         out = _cap_irradiance_small(g, sb, a)
     else:  # the cap is the sphere minus the cap of half-angle π - α about -d
@@ -512,64 +527,103 @@ def _map_source(image, layout: str) -> tuple[list[np.ndarray], np.ndarray | None
 
 
 @lru_cache(maxsize=16)
-def _aux_matrix(order: int) -> np.ndarray:
-    # Y(Q d) = T Y(d) for the aux frame Q of conventions; world coefficients c = Tᵀ c'
-    t = sh_linear_map_matrix(AUX_FROM_WORLD, order)
-    t.flags.writeable = False
-    return t
-
-
-def _row_nodes(height: int, order: int) -> int:
-    # Gauss–Legendre with q nodes integrates a trigonometric polynomial of degree k
-    # over an interval of length h with error ~ (k h / 2)^(2q) / (2q)!
-    x = max(order, 1) * (math.pi / height) / 2.0
-    q = 2
-    while q < 200 and (2 * q) * math.log(max(x, 1e-300)) - math.lgamma(2 * q + 1) > -40.0:
-        q += 1
-    return q
-
-
-@lru_cache(maxsize=16)
 def _latlong_tables(width: int, height: int, order: int):
     """Exact per-row and per-column integrals of the aux-frame basis of a lat-long map.
 
-    In the aux frame ``d' = (z, x, y)`` the lat-long rows are rings about the
-    pole: ``Y_lm(Q d) = √2 K_lm P_l^m(sin lat) cos/sin(m lon)``, so the
-    integral of a basis function over a texel is the product of a row integral
-    ``∫ K P_l^m(sin lat) cos lat dlat`` (Gauss–Legendre, exact to rounding)
-    and a column integral ``∫ cos/sin(m lon) dlon`` (closed form).
-    Returns ``(rows (H, n²), cols (W, n²), T)`` with the per-coefficient
-    factors gathered to flat index ``k``.
+    In the aux frame ``d' = (z, x, y)`` of :data:`shbake.conventions.AUX_FROM_WORLD`
+    the lat-long rows are rings about the pole: ``Y_lm(Q d) = √2 K_lm P_l^m(sin lat)
+    cos/sin(m lon)``, so the integral of a basis function over a texel is the
+    product of a row integral ``∫ K P_l^m(sin lat) cos lat dlat`` (Gauss–Legendre,
+    exact to rounding) and a column integral ``∫ cos/sin(m lon) dlon`` (closed
+    form).  These are the tables of :class:`shbake.core.projection.LatLongProjector`
+    (its cached :func:`~shbake.core.projection.latlong_row_weights` and
+    :func:`~shbake.core.projection.latlong_column_weights`), so a few texels are
+    integrated exactly as the projection integrates the whole map.
+
+    Returns ``(rows (H, n²), cols (W, 2n-1), col_of (n²,), A (n², n²))``: ``rows``
+    the row factor of flat index ``k`` (with the real basis' √2 for ``m ≠ 0``),
+    ``cols`` the column integrals of ``cos(m lon)`` (``m = 0..n-1``) then
+    ``sin(m lon)`` (``m = 1..n-1``), ``col_of[k]`` the column of ``cols`` that flat
+    index ``k`` uses (``cos |m|`` for ``m ≥ 0``, ``sin |m|`` for ``m < 0``), and ``A``
+    the fixed rotation from aux-frame to world-frame coefficients (``c = A c'``).
     """
+    from shbake.core.projection import (  # here: most users of this module never project
+        _aux_to_world,
+        latlong_column_weights,
+        latlong_row_weights,
+    )
+
     n = order
-    q = _row_nodes(height, n)
-    t, w = np.polynomial.legendre.leggauss(q)
-    lat_edges = -math.pi * (np.arange(height + 1, dtype=np.float64) / height - 0.5)
-    mid = 0.5 * (lat_edges[:-1] + lat_edges[1:])
-    half = 0.5 * (lat_edges[:-1] - lat_edges[1:])
-    lat = mid[:, None] + half[:, None] * t[None, :]
-    cl = np.cos(lat)
-    leg = legendre_normalized(np.sin(lat), n)  # (H, q, n, n), without sin^m θ = cos^m lat
-    powers = cl[..., None] ** np.arange(n)
-    rows = np.einsum("q,hqlm->hlm", w, leg * (powers * cl[..., None])[:, :, None, :])
-    rows *= half[:, None, None]
-    lon_c = -_TWO_PI * ((np.arange(width) + 0.5) / width - 0.5)
-    hw = math.pi / width
-    m = np.arange(n, dtype=np.float64)
-    amp = np.where(m > 0, 2.0 * np.sin(m * hw) / np.where(m > 0, m, 1.0), 2.0 * hw)
-    cos_i = np.cos(lon_c[:, None] * m) * amp
-    sin_i = np.sin(lon_c[:, None] * m) * amp
-    kl, km, ks = [], [], []
-    for l in range(n):  # noqa: E741
-        for mm in range(-l, l + 1):
-            kl.append(l)
-            km.append(abs(mm))
-            ks.append(mm < 0)
-    kl, km, ks = np.array(kl), np.array(km), np.array(ks)
-    root2 = np.where(km > 0, math.sqrt(2.0), 1.0)
-    row_k = rows[:, kl, km] * root2  # (H, n²)
-    col_k = np.where(ks[None, :], sin_i[:, km], cos_i[:, km])  # (W, n²)
-    return row_k, col_k, _aux_matrix(n)
+    rw = latlong_row_weights(height, n)  # (H, n, n): [row, l, m]
+    cos_w, sin_w = latlong_column_weights(width, n)
+    ls = np.repeat(np.arange(n), 2 * np.arange(n) + 1)
+    ms = np.arange(n * n) - ls * ls - ls  # flat k = l² + l + m
+    am = np.abs(ms)
+    rows = rw[:, ls, am] * np.where(am > 0, math.sqrt(2.0), 1.0)
+    cols = np.ascontiguousarray(np.concatenate([cos_w, sin_w[:, 1:]], axis=1))
+    col_of = np.where(ms >= 0, am, n - 1 + am)
+    for a in (rows, cols, col_of):
+        a.flags.writeable = False
+    return rows, cols, col_of, _aux_to_world(n)
+
+
+#: Side of the square blocks of texels the clamped-cosine sums are bounded by.
+_TILE = 16
+#: Fewer texels than this are summed directly (:func:`_clamped_sums_tiled` pays off above).
+_TILED_MIN_TEXELS = 1024
+#: (normal, tile) or (segment, coefficient) pairs per block of temporaries (8 MiB of float64).
+_PAIRS = 1 << 20
+
+
+def _clamped_sums_tiled(dirs, wv, normals, tiles) -> np.ndarray:
+    """``Σ_t wv_t max(0, n·ω_t)`` at every normal, by tiles of nearby texels; shape ``(N,)``.
+
+    For each tile (texels of equal ``tiles`` key) take the cap about the mean
+    direction ``c`` of its texel centres that holds them all, of half-angle
+    ``r`` (``cos r = min_t c·ω_t``).  A normal with ``n·c > sin r`` sees every
+    texel of the tile, which then adds exactly ``n · Σ_t wv_t ω_t`` (one matrix
+    product for all such pairs); with ``n·c < -sin r`` it sees none; only the
+    pairs in between — the tiles its horizon may cross, a few per normal — are
+    summed texel by texel.  Equal to the direct sum
+    (:func:`shbake.core.reference.brute_force_irradiance`) to rounding: a
+    texel classified by a cap bound that rounding moved has ``n·ω = 0`` to
+    rounding, and adds nothing either way.
+    """
+    k = len(wv)
+    o = np.argsort(tiles, kind="stable")
+    d, w = dirs[o], wv[o]
+    first = _segment_starts(tiles[o])
+    nt = len(first)
+    size = np.diff(np.concatenate([first, [k]]))
+    tile_of = np.repeat(np.arange(nt), size)
+    moment = np.add.reduceat(d * w[:, None], first, axis=0)  # (T, 3)
+    centre = np.add.reduceat(d, first, axis=0)
+    centre /= np.linalg.norm(centre, axis=1, keepdims=True)
+    cos_r = np.minimum.reduceat(np.einsum("ij,ij->i", d, centre[tile_of]), first)
+    # sin r, a little larger (rounding of cos r); a tile wider than a hemisphere: always crossed
+    sin_r = np.where(cos_r > 0, np.sqrt(np.maximum(0.0, 1.0 - cos_r * cos_r)) + 1e-12, np.inf)
+    out = np.zeros(len(normals))
+    bounds = np.concatenate([first, [k]]).tolist()
+    step = max(1, _PAIRS // max(1, len(normals)))  # tiles per block: (N, tiles) temporaries
+    for t0 in range(0, nt, step):
+        t1 = min(nt, t0 + step)
+        g = normals @ centre[t0:t1].T  # (N, Tb)
+        out += np.einsum("nt,nt->n", normals @ moment[t0:t1].T, g > sin_r[t0:t1])
+        crossed = (np.abs(g) <= sin_r[t0:t1]).T  # (Tb, N)
+        for t in np.flatnonzero(crossed.any(axis=1)).tolist():
+            sel = np.flatnonzero(crossed[t])
+            i, j = bounds[t0 + t], bounds[t0 + t + 1]
+            b = normals[sel] @ d[i:j].T
+            np.maximum(b, 0.0, out=b)
+            out[sel] += b @ w[i:j]
+    return out
+
+
+def _segment_starts(keys: np.ndarray) -> np.ndarray:
+    """First position of every run of equal values in sorted ``keys``."""
+    if len(keys) == 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.flatnonzero(np.concatenate([[True], keys[1:] != keys[:-1]]))
 
 
 class _Grid:
@@ -657,28 +711,107 @@ class _Grid:
             out[:, j] = nf * s * s + nr * s + nc
         return out
 
-    def basis_sums(self, idx: np.ndarray, values: np.ndarray, order: int) -> np.ndarray:
+    def basis_sums(
+        self, idx: np.ndarray, values: np.ndarray, order: int, groups=None, count: int = 0
+    ) -> np.ndarray:
         """``Σ_t values_t ⊗ ∫_texel Y_k`` over texels ``idx``: shape ``(n², C)``.
 
-        Lat-long: the exact texel integrals (as :mod:`shbake.core.projection`
-        integrates a texel-constant map); cube: ``Y_k(centre) · ΔΩ`` with the
-        exact solid angle (as its cube projection does).
+        Lat-long: the exact texel integrals, as :mod:`shbake.core.projection`
+        integrates a texel-constant map and by its separable route (per row,
+        the ``2n - 1`` column integrals of ``cos/sin(m lon)`` summed over the
+        row's texels; then the row integrals; then the fixed aux-to-world
+        rotation): ``O(K n + rows · n²)`` for ``K`` texels instead of
+        ``O(K n²)``.  Cube: ``Y_k(centre) · ΔΩ`` with the exact solid angle (as
+        its cube projection does).
+
+        With ``groups`` (``(K,)`` integers in ``0 .. count-1``) and one value per
+        texel, the sums are taken per group: shape ``(n², count)``, column
+        ``g`` the sum over the texels of group ``g`` (e.g. one light's excess).
         """
         n = order
-        vals = np.asarray(values, dtype=np.float64).reshape(len(idx), -1)
-        out = np.zeros((n * n, vals.shape[1]))
-        step = 8192
+        k = len(idx)
+        vals = np.asarray(values, dtype=np.float64).reshape(k, -1)
+        if groups is not None:
+            g = np.asarray(groups, dtype=np.int64).reshape(k)
+            if vals.shape[1] != 1:
+                raise ValueError("grouped basis sums take one value per texel")
+        if self.layout != LATLONG:
+            if groups is not None:  # a column per group: zero outside it
+                cols = np.zeros((k, int(count)))
+                cols[np.arange(k), g] = vals[:, 0]
+                vals = cols
+            out = np.zeros((n * n, vals.shape[1]))
+            for b in range(0, k, 8192):
+                i = idx[b : b + 8192]
+                basis = sh_eval(self.directions(i), n) * self.solid_angles(i)[:, None]
+                out += basis.T @ vals[b : b + 8192]
+            return out
+        rows, cols, col_of, a = _latlong_tables(self.width, self.height, n)
+        y, x = np.divmod(np.asarray(idx, dtype=np.int64), self.width)
+        key = y if groups is None else g * self.height + y
+        if np.any(key[1:] < key[:-1]):
+            o = np.argsort(key, kind="stable")
+            key, x, vals = key[o], x[o], vals[o]
+        # per (group, row) segment, the Fourier sums Σ_t v_t ∫cos/sin(m lon) of its texels
+        # (one small product per segment: there are about as many as the rows spanned)
+        first = _segment_starts(key)
+        kk = key[first]
+        seg = np.empty((len(first), cols.shape[1], vals.shape[1]))
+        bounds = np.concatenate([first, [k]]).tolist()
+        for s, (i, j) in enumerate(zip(bounds[:-1], bounds[1:], strict=True)):
+            np.matmul(cols[x[i:j]].T, vals[i:j], out=seg[s])
+        # then the row integrals, a block of segments at a time: (segments, n², C), summed
+        # over the rows of each group
+        out = np.zeros((n * n, vals.shape[1]) if groups is None else (int(count), n * n))
+        step = max(1, _PAIRS // (n * n * vals.shape[1]))
+        for s0 in range(0, len(kk), step):
+            kb = kk[s0 : s0 + step]
+            part = rows[kb % self.height][:, :, None] * seg[s0 : s0 + step][:, col_of, :]
+            if groups is None:
+                out += part.sum(axis=0)
+                continue
+            gk = kb // self.height
+            gs = _segment_starts(gk)
+            out[gk[gs]] += np.add.reduceat(part[:, :, 0], gs, axis=0)
+        return a @ (out if groups is None else out.T)
+
+    def tiles(self, idx: np.ndarray) -> np.ndarray:
+        """Tile of every texel ``idx``: blocks of ``_TILE × _TILE`` texels of a lat-long map
+        (rows × columns) or of one cube face, numbered in flat order."""
+        t = _TILE
         if self.layout == LATLONG:
-            row_k, col_k, t = _latlong_tables(self.width, self.height, n)
-            for b in range(0, len(idx), step):
-                y, x = np.divmod(idx[b : b + step], self.width)
-                out += (row_k[y] * col_k[x]).T @ vals[b : b + step]
-            return t.T @ out
-        for b in range(0, len(idx), step):
-            i = idx[b : b + step]
-            basis = sh_eval(self.directions(i), n) * self.solid_angles(i)[:, None]
-            out += basis.T @ vals[b : b + step]
-        return out
+            y, x = np.divmod(idx, self.width)
+            return (y // t) * -(-self.width // t) + x // t
+        s = self.s
+        f, rc = np.divmod(idx, s * s)
+        r, c = np.divmod(rc, s)
+        per = -(-s // t)
+        return (f * per + r // t) * per + c // t
+
+    def clamped_sums(
+        self,
+        idx: np.ndarray,
+        values: np.ndarray,
+        normals: np.ndarray,
+        directions=None,
+        solid_angles=None,
+    ) -> np.ndarray:
+        """``Σ_t values_t ΔΩ_t max(0, n·ω_t)`` at ``normals (N, 3)``: shape ``(N,)``.
+
+        The brute-force irradiance of the texels ``idx`` with one radiance each
+        (:func:`shbake.core.reference.brute_force_irradiance`: texel centres
+        ``ω_t``, exact solid angles ``ΔΩ_t`` — ``directions`` and ``solid_angles``
+        if given, as :class:`BrightTexels` holds them), equal to it to rounding,
+        by tiles (:func:`_clamped_sums_tiled`) when the texels are many.
+        """
+        nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        idx = np.asarray(idx, dtype=np.int64)
+        v = np.asarray(values, dtype=np.float64).reshape(-1)
+        d = self.directions(idx) if directions is None else np.asarray(directions, np.float64)
+        sa = self.solid_angles(idx) if solid_angles is None else np.asarray(solid_angles)
+        if len(idx) < _TILED_MIN_TEXELS:
+            return brute_force_irradiance(v[:, None], d, sa, nrm)[:, 0]
+        return _clamped_sums_tiled(d, v * sa, nrm, self.tiles(idx))
 
     # -- one pass over the whole map
     def blocks(self):
@@ -902,25 +1035,15 @@ def _scan_blocks(items, grid, planes, threshold, luminance, moments) -> BrightTe
     )
 
 
-def _label_components(grid: _Grid, idx: np.ndarray) -> np.ndarray:
-    """Connected-component labels (``0..n-1``) of texels ``idx`` (ascending), 8-connected.
+def _union_labels(count: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Connected components of ``count`` nodes joined by edges ``(a, b)``: each node's label
+    is the smallest node of its component.
 
-    Neighbours are looked up among the given texels by binary search; the
-    components are found by hooking roots onto the smaller neighbouring root
-    and full path compression, repeated until every edge joins equal labels
-    (a few rounds; only the bright texels are touched).
+    Roots are hooked onto the smaller neighbouring root, with full path
+    compression, until every edge joins equal labels (a few vectorised rounds).
     """
-    k = len(idx)
-    if k == 0:
-        return np.zeros(0, dtype=np.int64)
-    nb = grid.neighbours(idx)
-    pos = np.searchsorted(idx, nb)
-    ok = idx[np.minimum(pos, k - 1)] == nb
-    src = np.broadcast_to(np.arange(k)[:, None], nb.shape)[ok]
-    dst = pos[ok]
-    # undirected: across a cube edge the neighbour relation need not be symmetric
-    a, b = np.minimum(src, dst), np.maximum(src, dst)
-    lab = np.arange(k)
+    a, b = np.minimum(a, b), np.maximum(a, b)  # undirected
+    lab = np.arange(count)
     while a.size:
         la, lb = lab[a], lab[b]
         ne = la != lb
@@ -933,7 +1056,105 @@ def _label_components(grid: _Grid, idx: np.ndarray) -> np.ndarray:
             if np.array_equal(nxt, lab):
                 break
             lab = nxt
+    return lab
+
+
+def _label_components(grid: _Grid, idx: np.ndarray) -> np.ndarray:
+    """Connected-component labels (``0..n-1``) of texels ``idx`` (ascending), 8-connected.
+
+    Labels are numbered in the order of each component's first texel.  Lat-long
+    maps: by runs of consecutive texels in a row (:func:`_label_runs_latlong`);
+    cube maps: every texel's neighbours (:meth:`_Grid.neighbours`) are looked
+    up among the given texels by binary search.  Both join exactly the pairs
+    :meth:`_Grid.neighbours` makes neighbours.
+    """
+    k = len(idx)
+    if k == 0:
+        return np.zeros(0, dtype=np.int64)
+    if grid.layout == LATLONG:
+        return _label_runs_latlong(grid, idx)
+    return _label_texels(grid, idx)
+
+
+def _label_texels(grid: _Grid, idx: np.ndarray) -> np.ndarray:
+    """:func:`_label_components` texel by texel (any layout; the reference of the runs)."""
+    k = len(idx)
+    if k == 0:
+        return np.zeros(0, dtype=np.int64)
+    nb = grid.neighbours(idx)
+    pos = np.searchsorted(idx, nb)
+    ok = idx[np.minimum(pos, k - 1)] == nb
+    src = np.broadcast_to(np.arange(k)[:, None], nb.shape)[ok]
+    # undirected: across a cube edge the neighbour relation need not be symmetric
+    lab = _union_labels(k, src, pos[ok])
     return np.unique(lab, return_inverse=True)[1].astype(np.int64)
+
+
+def _label_runs_latlong(grid: _Grid, idx: np.ndarray) -> np.ndarray:
+    """:func:`_label_components` of lat-long texels, joining runs instead of texels.
+
+    A run is a maximal set of bright texels at consecutive columns of one row.
+    Two runs touch (8-connected, :meth:`_Grid.neighbours`) when they are in
+    adjacent rows and their column ranges, widened by one, overlap — columns
+    wrap at the seam (column 0 touches column ``W-1``, in its own row and the
+    rows beside it) — or, in the top (bottom) row, when one overlaps the other
+    turned half a turn round (columns ``x + W//2 - 1 .. x + W//2 + 1``, across
+    the pole).  Runs are found among the runs of the queried row by binary
+    search of their start and end columns, so the cost grows with the number of
+    runs (about the rows a light spans), not with its texels.
+    """
+    ww, hh = grid.width, grid.height
+    k = len(idx)
+    y, x = np.divmod(idx, ww)
+    brk = np.ones(k, dtype=bool)
+    brk[1:] = (idx[1:] != idx[:-1] + 1) | (y[1:] != y[:-1])
+    rs = np.flatnonzero(brk)  # first texel of each run
+    re = np.concatenate([rs[1:], [k]]) - 1  # last texel of each run
+    ry, rx0, rx1 = y[rs], x[rs], x[re]
+    nr = len(rs)
+    # the queries (run, row, first column, last column): runs of ``row`` meeting those
+    # columns (-1 .. W allowed) touch the run
+    every = np.arange(nr)
+    last = np.full(nr, ww - 1)
+    zero = np.zeros(nr, dtype=np.int64)
+    nxt = ry < hh - 1
+    left, right = rx0 == 0, rx1 == ww - 1
+    q = [
+        (nxt, ry + 1, rx0 - 1, rx1 + 1),  # the next row, diagonals too
+        (left, ry, last, last),  # column 0 touches column W-1: in the same row,
+        (left & nxt, ry + 1, last, last),  # and in the next
+        (right & nxt, ry + 1, zero, zero),  # column W-1 touches column 0 of the next row
+    ]
+    for pole in {0, hh - 1}:  # across a pole: the same row, half a turn round
+        at = ry == pole
+        length = rx1 - rx0 + 3
+        whole = at & (length >= ww)
+        lo = (rx0 + ww // 2 - 1) % ww
+        hi = lo + length - 1
+        part = at & ~whole
+        q += [
+            (whole, ry, zero, last),
+            (part, ry, lo, np.minimum(hi, ww - 1)),
+            (part & (hi >= ww), ry, zero, hi - ww),
+        ]
+    which = np.concatenate([every[m] for m, _, _, _ in q])
+    row = np.concatenate([r[m] for m, r, _, _ in q])
+    lo = np.concatenate([a[m] for m, _, a, _ in q])
+    hi = np.concatenate([b[m] for m, _, _, b in q])
+    # keys with room for columns -1 .. W in every row: K(y, x) = y (W + 2) + x + 1; the runs
+    # meeting a query are those from the first that ends at or after its first column to
+    # the last that starts at or before its last column
+    span = ww + 2
+    s_key, e_key = ry * span + rx0 + 1, ry * span + rx1 + 1
+    p0 = np.searchsorted(e_key, row * span + lo + 1, "left")
+    p1 = np.searchsorted(s_key, row * span + hi + 1, "right")
+    cnt = np.maximum(p1 - p0, 0)
+    total = int(cnt.sum())
+    off = np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    src, dst = np.repeat(which, cnt), np.repeat(p0, cnt) + off
+    lab = _union_labels(nr, src, dst) if total else np.arange(nr)
+    texel_lab = np.repeat(lab, re - rs + 1)
+    return np.unique(texel_lab, return_inverse=True)[1].astype(np.int64)
 
 
 @dataclass(frozen=True)
@@ -944,14 +1165,18 @@ class _Component:
     excess_luminance_sq: float  # Σ (Y² - T²) dΩ: the energy it takes out of ∫Y²
 
 
-def _components(bright: BrightTexels, min_angular_radius: float) -> list[_Component]:
-    """Components of the bright texels as disk lights, largest luminance power first."""
+def _components(
+    bright: BrightTexels, min_angular_radius: float, limit: int | None = None, labels=None
+) -> list[_Component]:
+    """Components of the bright texels as disk lights, largest luminance power first
+    (the first ``limit`` of them only, when given; ``labels``: their
+    :func:`_label_components`, when known)."""
     grid = _Grid(bright.layout, bright.shape)
     t = bright.threshold
     k = len(bright.indices)
     if k == 0:
         return []
-    lab = _label_components(grid, bright.indices)
+    lab = _label_components(grid, bright.indices) if labels is None else labels
     ncomp = int(lab.max()) + 1
     y = bright.luminance
     sa = bright.solid_angles
@@ -970,15 +1195,14 @@ def _components(bright: BrightTexels, min_angular_radius: float) -> list[_Compon
     dev = bright.directions - mhat[lab]
     spread = np.bincount(lab, wts * 0.5 * np.einsum("ij,ij->i", dev, dev), ncomp) / wsum
     ex_power = np.stack([np.bincount(lab, exc[:, c] * sa, ncomp) for c in range(r.shape[1])], 1)
-    sa_max = np.zeros(ncomp)
-    np.maximum.at(sa_max, lab, sa)
     esq = np.bincount(lab, (y * y - t * t) * sa, ncomp)
     order = np.lexsort((np.arange(ncomp), -wsum))
-    members = np.split(
-        np.argsort(lab, kind="stable"), np.cumsum(np.bincount(lab, None, ncomp))[:-1]
-    )
+    by_label = np.argsort(lab, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(np.bincount(lab, None, ncomp))[:-1]])
+    sa_max = np.maximum.reduceat(sa[by_label], starts)  # the largest texel of each
+    members = np.split(by_label, starts[1:])
     out = []
-    for j in order:
+    for j in order if limit is None else order[: max(0, int(limit))]:
         # a uniform cap's mean direction has length (1 + cos α)/2: 1 - cos α = 2 (1 - |m|)
         alpha = 2.0 * math.asin(math.sqrt(min(1.0, max(0.0, spread[j]))))
         # floor: the cap of one texel's solid angle (the finest source the map can hold)
@@ -1240,14 +1464,14 @@ class LightChoice:
     facts: tuple
 
 
-def _disk_minus_texels(comp, ey, sub, m, nrm, lw) -> np.ndarray:
+def _disk_minus_texels(comp, ey, sub, m, nrm, lw, grid) -> np.ndarray:
     """Luminance irradiance of a light's disk minus that of the texels it replaces, at ``nrm``.
 
     The disk has exactly the texels' first moment (:func:`extract_lights`), so
     the two are equal (``n · M``) at every normal that sees all of both, and both
     0 where none is seen: only normals with ``|n·d| ≤ sin ε`` — ``ε`` the largest
     angle from ``d`` of a texel centre or of the cap's rim — are summed by brute
-    force; elsewhere the difference is 0 (to rounding).
+    force (:meth:`_Grid.clamped_sums`); elsewhere the difference is 0 (to rounding).
     """
     d = np.asarray(comp.light.direction, dtype=np.float64)
     cosines = sub.directions[m] @ d
@@ -1259,8 +1483,8 @@ def _disk_minus_texels(comp, ey, sub, m, nrm, lw) -> np.ndarray:
         disk = (np.asarray(comp.light.radiance) @ lw) * cap_irradiance(
             nb, comp.light.direction, comp.light.angular_radius
         )
-        tex = brute_force_irradiance(ey[:, None], sub.directions[m], sub.solid_angles[m], nb)
-        out[band] = disk - tex[:, 0]
+        tex = grid.clamped_sums(sub.indices[m], ey, nb, sub.directions[m], sub.solid_angles[m])
+        out[band] = disk - tex
     return out
 
 
@@ -1306,7 +1530,8 @@ def choose_lights(
     raise the score is dropped, so a light that does not lower the error is
     never kept; on a map with no compact source none is.  The map is read
     once (at the lowest threshold); everything else works on its bright
-    texels.
+    texels.  :func:`choose_lights_orders` makes the same choice for several
+    orders at once, sharing everything but the scoring.
 
     Parameters
     ----------
@@ -1332,12 +1557,67 @@ def choose_lights(
     LightChoice
     """
     n = check_order(order)
+    return choose_lights_orders(
+        image, coeffs, (n,), layout=layout, luminance=luminance, count=count,
+        threshold=threshold, factors=factors, max_lights=max_lights,
+        min_angular_radius=min_angular_radius, normals=normals, weights=weights, bright=bright,
+    )[n]  # fmt: skip
+
+
+def choose_lights_orders(
+    image,
+    coeffs,
+    orders,
+    *,
+    layout: str = LATLONG,
+    luminance=None,
+    count: int | None = None,
+    threshold: float | None = None,
+    factors=DEFAULT_THRESHOLD_FACTORS,
+    max_lights: int = MAX_LIGHTS,
+    min_angular_radius: float = 0.0,
+    normals=None,
+    weights=None,
+    bright: BrightTexels | None = None,
+) -> dict[int, LightChoice]:
+    """:func:`choose_lights` for every order in ``orders``: ``{order: LightChoice}``.
+
+    Each choice is the one :func:`choose_lights` makes for that order alone
+    (the same thresholds, lights, errors and candidates).  What does not
+    depend on the order is computed once: the pass over the map, the
+    components and disks at every threshold, their excess SH (to the
+    coefficients' order ``N``), their exact model error, the truncation bound
+    of every combination tried (one bound gives every order) and the residual
+    of every distinct choice.  (``--order auto --lights auto`` scores orders
+    1..9 this way.)  Parameters as for :func:`choose_lights`.  Runs with BLAS on one
+    thread (:func:`shbake.core.projection.one_blas_thread`): its products are small, and
+    a second thread only waits on a busy machine.
+    """
+    from shbake.core.projection import one_blas_thread
+
+    with one_blas_thread():
+        return _choose_lights_orders(
+            image, coeffs, orders, layout=layout, luminance=luminance, count=count,
+            threshold=threshold, factors=factors, max_lights=max_lights,
+            min_angular_radius=min_angular_radius, normals=normals, weights=weights,
+            bright=bright,
+        )  # fmt: skip
+
+
+def _choose_lights_orders(
+    image, coeffs, orders, *, layout, luminance, count, threshold, factors, max_lights,
+    min_angular_radius, normals, weights, bright,
+) -> dict[int, LightChoice]:  # fmt: skip
+    """The body of :func:`choose_lights_orders`."""
+    ns = sorted({check_order(o) for o in orders})
+    if not ns:
+        raise ValueError("no order to choose lights for")
     c = np.asarray(coeffs, dtype=np.float64)
     if c.ndim == 1:
         c = c[:, None]
     big_n = order_of(c)
-    if big_n < n:
-        raise ValueError(f"coefficients of order {big_n} cannot predict order {n}")
+    if big_n < ns[-1]:
+        raise ValueError(f"coefficients of order {big_n} cannot predict order {ns[-1]}")
     planes = _map_planes(image, layout) if bright is None else None
     nch = len(planes) if bright is None else bright.channels
     if c.shape[1] != nch:
@@ -1369,51 +1649,45 @@ def choose_lights(
             f"the scan starts at {t_scan:g}"
         )
     energy, absp = bright.luminance_energy, bright.luminance_abs_power
-    base = predict_irradiance_error(cy, energy=energy, abs_power=absp)[n]
-    s0 = stored_numbers(n, nch, 0)
-    cands = [
-        {
-            "threshold": None,
-            "factor": None,
-            "lights": 0,
-            "truncation": base,
-            "light_error": 0.0,
-            "predicted_error": base,
-            "stored_numbers": s0,
-            "score": base * s0,
-        }
-    ]
+    base_bound = predict_irradiance_error(cy, energy=energy, abs_power=absp)
     grid = _Grid(layout, bright.shape)
-    best = (base * s0, None, None, [])  # (score, T index, components, kept positions)
+    # per threshold, once for every order: the subset, its components (at most kmax) and
+    # per light the luminance SH of its excess, its share of ∫Y² and ∫|Y|, its model error
     per_t = []
-    for ti, t in enumerate(ts):
+    last = (None, None)  # the texels of the previous threshold and their components
+    for t in ts:
         sub = bright.above(t) if t != bright.threshold else bright
-        comps = _components(sub, min_angular_radius)[: max(0, kmax)] if kmax > 0 else []
+        comps = []
+        if kmax > 0 and len(sub.indices):
+            # nested sets: as many texels as at the threshold below means the same texels
+            same = last[0] is not None and len(last[0]) == len(sub.indices)
+            labels = last[1] if same else _label_components(grid, sub.indices)
+            last = (sub.indices, labels)
+            comps = _components(sub, min_angular_radius, limit=kmax, labels=labels)
         if not comps:
             per_t.append(None)
             continue
-        # per light: luminance SH of its excess, its share of ∫Y², ∫|Y|, its model error
-        info = []
-        # the luminance SH of every light's excess in one pass: a column per light
         members = np.concatenate([comp.members for comp in comps])
-        cols = np.zeros((len(members), len(comps)))
-        at = 0
-        for j, comp in enumerate(comps):
-            k = len(comp.members)
-            cols[at : at + k, j] = sub.luminance[comp.members] - t
-            at += k
-        sh_all = grid.basis_sums(sub.indices[members], cols, big_n)
+        owner = np.repeat(np.arange(len(comps)), [len(comp.members) for comp in comps])
+        sh_all = grid.basis_sums(
+            sub.indices[members], sub.luminance[members] - t, big_n, owner, len(comps)
+        )  # the luminance SH of every light's excess at once: a column per light
+        info = []
         for j, comp in enumerate(comps):
             m = comp.members
             ey = sub.luminance[m] - t
-            sh_y = sh_all[:, j]
             info.append(
-                (sh_y, comp.excess_luminance_sq, comp.luminance_power,
-                 _disk_minus_texels(comp, ey, sub, m, nrm, lw))
+                (sh_all[:, j], comp.excess_luminance_sq, comp.luminance_power,
+                 _disk_minus_texels(comp, ey, sub, m, nrm, lw, grid))
             )  # fmt: skip
-        per_t.append((comps, info))
+        per_t.append((sub, comps, info))
 
-        def evaluate(kept, info=info, t=t, ti=ti):
+    bounds = {}  # (threshold index, kept lights) -> (bound of every order, c_00, light error)
+
+    def combination(ti, kept):
+        key = (ti, tuple(kept))
+        if key not in bounds:
+            info = per_t[ti][2]
             cres = cy.copy()
             e2, ap = energy, absp
             delta = np.zeros(len(nrm))
@@ -1424,55 +1698,92 @@ def choose_lights(
                 ap -= pw
                 delta += dlt
             trunc = predict_irradiance_error(cres, energy=max(e2, 0.0), abs_power=max(ap, 0.0))
-            tr = trunc[n] * cres[0] / cy[0] if cres[0] > 0 else math.inf
             le = _weighted_rms(delta, nw) / mean_e if kept else 0.0
-            err = tr + le
-            sn = stored_numbers(n, nch, len(kept))
-            return {
-                "threshold": t,
-                "factor": fs[ti],
-                "lights": len(kept),
-                "truncation": tr,
-                "light_error": le,
-                "predicted_error": err,
-                "stored_numbers": sn,
-                "score": err * sn,
-            }
+            bounds[key] = (trunc, cres[0], le)
+        return bounds[key]
 
-        ks = range(1, len(comps) + 1) if count is None else [len(comps)]
-        for k in ks:
-            kept = list(range(k))
-            row = evaluate(kept)
-            cands.append(row)
-            if row["score"] < best[0] or (count is not None and best[1] is None):
-                best = (row["score"], ti, evaluate, kept)
-    score, ti, evaluate, kept = best
-    if ti is not None and count is None:
-        # drop any light whose removal does not raise the score
-        changed = True
-        while changed and kept:
-            changed = False
-            for j in list(kept):
-                trial = [i for i in kept if i != j]
-                row = evaluate(trial) if trial else None
-                sc = row["score"] if row else base * s0
-                if sc <= score:
-                    kept, score, changed = trial, sc, True
-                    break
-        if not kept:
-            ti = None
-    if ti is None:
-        ext = _extraction(bright.above(max(ts)) if ts else bright, [])
-        chosen_t, err = None, base
-    else:
-        comps = [per_t[ti][0][j] for j in kept]
-        sub = bright.above(ts[ti]) if ts[ti] != bright.threshold else bright
-        ext = _extraction(sub, comps)
-        chosen_t = ts[ti]
-        err = evaluate(list(kept))["predicted_error"]
-    res = ext.residual_coeffs(c) if ext.lights else c.copy()
-    facts = _irradiance_shares(ext, res, lw)
-    return LightChoice(ext.lights, ext, chosen_t, n, err, base, res, tuple(cands), facts)
+    def evaluate(ti, kept, n):
+        trunc, c00, le = combination(ti, kept)
+        tr = trunc[n] * c00 / cy[0] if c00 > 0 else math.inf
+        err = tr + le
+        sn = stored_numbers(n, nch, len(kept))
+        return {
+            "threshold": ts[ti],
+            "factor": fs[ti],
+            "lights": len(kept),
+            "truncation": tr,
+            "light_error": le,
+            "predicted_error": err,
+            "stored_numbers": sn,
+            "score": err * sn,
+        }
+
+    residuals = {}  # (threshold index or None, kept lights) -> (extraction, residual, facts)
+
+    def residual(ti, kept):
+        key = (ti, tuple(kept))
+        if key not in residuals:
+            if ti is None:
+                ext = _extraction(bright.above(max(ts)) if ts else bright, [])
+            else:
+                sub, comps, _ = per_t[ti]
+                ext = _extraction(sub, [comps[j] for j in kept])
+            res = ext.residual_coeffs(c) if ext.lights else c.copy()
+            residuals[key] = (ext, res, _irradiance_shares(ext, res, lw))
+        return residuals[key]
+
+    out = {}
+    for n in ns:
+        base = base_bound[n]
+        s0 = stored_numbers(n, nch, 0)
+        cands = [
+            {
+                "threshold": None,
+                "factor": None,
+                "lights": 0,
+                "truncation": base,
+                "light_error": 0.0,
+                "predicted_error": base,
+                "stored_numbers": s0,
+                "score": base * s0,
+            }
+        ]
+        best = (base * s0, None, [])  # (score, T index, kept positions)
+        for ti, entry in enumerate(per_t):
+            if entry is None:
+                continue
+            ncomp = len(entry[1])
+            for k in range(1, ncomp + 1) if count is None else [ncomp]:
+                kept = list(range(k))
+                row = evaluate(ti, kept, n)
+                cands.append(row)
+                if row["score"] < best[0] or (count is not None and best[1] is None):
+                    best = (row["score"], ti, kept)
+        score, ti, kept = best
+        if ti is not None and count is None:
+            # drop any light whose removal does not raise the score
+            changed = True
+            while changed and kept:
+                changed = False
+                for j in list(kept):
+                    trial = [i for i in kept if i != j]
+                    sc = evaluate(ti, trial, n)["score"] if trial else base * s0
+                    if sc <= score:
+                        kept, score, changed = trial, sc, True
+                        break
+            if not kept:
+                ti = None
+        if ti is None:
+            chosen_t, err = None, base
+            ext, res, facts = residual(None, [])
+        else:
+            chosen_t = ts[ti]
+            err = evaluate(ti, kept, n)["predicted_error"]
+            ext, res, facts = residual(ti, kept)
+        out[n] = LightChoice(
+            ext.lights, ext, chosen_t, n, err, base, res.copy(), tuple(cands), facts
+        )
+    return out
 
 
 def _irradiance_shares(ext: LightExtraction, res: np.ndarray, lw: np.ndarray) -> tuple:

@@ -25,7 +25,13 @@ from shbake.conventions import REC709_LUMINANCE
 from shbake.core.lights import lights_irradiance
 from shbake.core.lobe import radiance_to_irradiance
 from shbake.core.models import reconstruct_directions
-from shbake.core.windows import apply_window, fibonacci_sphere, min_irradiance, resolve_window
+from shbake.core.windows import (
+    apply_window,
+    cross3,
+    fibonacci_sphere,
+    min_irradiance,
+    resolve_window,
+)
 
 __all__ = [
     "luminance_coeffs",
@@ -103,9 +109,9 @@ def lattice_minimum(f, start: np.ndarray, count: int = 16384, seeds: int = 8):
     ring = np.stack([np.cos(ang), np.sin(ang)], axis=1)  # (8, 2)
     for step in np.geomspace(math.sqrt(4.0 * math.pi / count), 1e-7, 40):
         a = np.where(np.abs(best[:, 1:2]) < 0.9, [[0.0, 1.0, 0.0]], [[1.0, 0.0, 0.0]])
-        t1 = np.cross(best, a)
+        t1 = cross3(best, a)
         t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
-        t2 = np.cross(best, t1)
+        t2 = cross3(best, t1)
         cand = best[:, None, :] + step * (
             ring[None, :, 0:1] * t1[:, None, :] + ring[None, :, 1:2] * t2[:, None, :]
         )
@@ -121,8 +127,9 @@ def lattice_minimum(f, start: np.ndarray, count: int = 16384, seeds: int = 8):
 #: The optimal fit behind a ringing warning's figure: certified to 1e-4 of the mean (not
 #: 1e-9 as --window optimal itself), so the advice costs ~20 ms, not ~0.5 s; its ``Δ`` is
 #: then larger than the exact fit's by ~0.1% of itself (5.83% against 5.82% on the sky).
+#: Its NNLS is the numpy one (:func:`shbake.core.windows.nnls`): no scipy import.
 ADVICE_FIT = {"tolerance": 1e-4, "margin": 1e-4, "grid": 1024, "seeds": 8, "lowest": 64,
-              "iterations": 10}  # fmt: skip
+              "iterations": 10, "solver": "numpy"}  # fmt: skip
 
 
 def window_costs(radiance, channels: list[str], irradiance, kinds=("optimal", "auto")) -> dict:

@@ -60,6 +60,8 @@ __all__ = [
     "OPTIMAL_METHOD",
     "min_irradiance",
     "fibonacci_sphere",
+    "nnls",
+    "NNLS_SOLVERS",
 ]
 
 #: Window kinds accepted by :func:`window_factors`.
@@ -87,6 +89,12 @@ _OPTIMAL_SOLVER = (
     "on a Fibonacci lattice; exchange: violated minima of min_irradiance added until the "
     "certified minimum >= -tolerance * mean"
 )
+
+
+#: :func:`auto_window` skips the refined search of a width whose lattice minimum already
+#: fails, and :func:`optimal_nonnegative` its first search when every channel's does (the
+#: same answers, fewer searches); off only to test that equivalence.
+_LATTICE_PRECHECK = True
 
 
 def window_factors(kind: str, order: int, width: float | None = None) -> np.ndarray:
@@ -186,7 +194,9 @@ def auto_window(
        end, down to ``rtol``.
 
     The returned window therefore passes the refined minimum test, and no
-    scanned wider window does.
+    scanned wider window does.  (A width whose lattice minimum is already below
+    the floor fails without the refined search: the refined minimum is never
+    above it.)
 
     Parameters
     ----------
@@ -230,9 +240,17 @@ def auto_window(
     if np.any(mean < 0):
         raise ValueError("a channel has negative mean; no window makes it non-negative")
     floor = -tolerance * mean
+    _, lattice = _grid_basis(int(grid), n)
 
     def feasible(u: float) -> bool:
         e = apply_band_factors(c2, a * _window_inv(kind, n, u))
+        # the refined minimum is never above the lattice's (the lowest lattice point is a
+        # seed, and a step is kept only if it goes lower): a lattice minimum below the
+        # floor by more than the rounding of re-evaluating that point (|Y_k| < 2) fails
+        # without the refined search
+        slack = 2e-12 * np.abs(e).sum(axis=0)
+        if _LATTICE_PRECHECK and np.any((lattice @ e).min(axis=0) < floor - slack):
+            return False
         v, _ = min_irradiance(e, grid=grid)
         return bool(np.all(np.atleast_1d(v) >= floor))
 
@@ -285,6 +303,14 @@ def _grid_basis(count: int, order: int) -> tuple[np.ndarray, np.ndarray]:
     return pts, y
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a × b`` over the last axis (length 3), equal to :func:`numpy.cross` bit for bit
+    (the same products and differences) without its per-call axis handling."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def _tangents(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     a = np.zeros_like(p)
     use_x = np.abs(p[..., 0]) < 0.9
@@ -292,7 +318,7 @@ def _tangents(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     a[~use_x, 1] = 1.0
     t1 = a - np.sum(a * p, axis=-1, keepdims=True) * p
     t1 /= np.linalg.norm(t1, axis=-1, keepdims=True)
-    return t1, np.cross(p, t1)
+    return t1, cross3(p, t1)
 
 
 def _normalize(v: np.ndarray) -> np.ndarray:
@@ -504,7 +530,24 @@ def _channel_scale(e: np.ndarray) -> float:
     return float(np.linalg.norm(e)) / math.sqrt(4.0 * math.pi)
 
 
-def _fit_channels(e2, free, lattice, floors, margins, search, max_iterations):
+#: The NNLS solvers :func:`optimal_nonnegative` may use: ``scipy`` (the default, what
+#: ``--window optimal`` records) and ``numpy`` (:func:`nnls`: the same algorithm without
+#: scipy's import, ~0.2–0.7 s in a fresh process; the ringing advice's fit uses it).
+NNLS_SOLVERS = ("scipy", "numpy")
+_SOLVER_NAMES = {"scipy": "scipy.optimize.nnls", "numpy": "shbake.core.windows.nnls"}
+
+
+def _nnls_solver(name: str):
+    if name == "scipy":
+        from scipy.optimize import nnls as solve  # here: scipy costs ~0.2 s at start-up
+
+        return solve
+    if name == "numpy":
+        return nnls
+    raise ValueError(f"NNLS solver must be one of {NNLS_SOLVERS}, got {name!r}")
+
+
+def _fit_channels(e2, free, lattice, floors, margins, search, max_iterations, solver="scipy"):
     """The exchange method, every channel of ``e2`` (n², C) in lockstep.
 
     Each channel has its own constraint normals and QP; the minimum searches
@@ -512,8 +555,7 @@ def _fit_channels(e2, free, lattice, floors, margins, search, max_iterations):
     channel lists: fits ``x``, QP solves, certified minima, active normals,
     their multipliers, and the number of constraint normals of the last QP.
     """
-    from scipy.optimize import nnls  # imported here: scipy costs ~0.2 s at start-up
-
+    nnls_solve = _nnls_solver(solver)
     n = order_of(e2)
     nc = e2.shape[1]
     g0 = sh_eval(lattice, n)[:, free]  # (m, p): constraint rows Y_f(n_j)
@@ -536,7 +578,7 @@ def _fit_channels(e2, free, lattice, floors, margins, search, max_iterations):
             its[ch] += 1
             # dual of  min ½|u - t|²  s.t.  G u ≥ 0:  u = t + Gᵀλ,  min_{λ ≥ 0} |Gᵀλ + t|²
             try:
-                lam, _ = nnls(rows[ch].T, -targets[ch], maxiter=max(10 * len(rows[ch]), 1000))
+                lam, _ = nnls_solve(rows[ch].T, -targets[ch], maxiter=max(10 * len(rows[ch]), 1000))
             except RuntimeError as exc:  # Lawson–Hanson iteration limit
                 msg = f"--window optimal: the QP did not converge ({exc})"
                 raise NumericalError(msg) from None
@@ -561,6 +603,83 @@ def _fit_channels(e2, free, lattice, floors, margins, search, max_iterations):
     return xs, its, mins, support, mult, [len(v) for v in normals]
 
 
+def nnls(a: np.ndarray, b: np.ndarray, maxiter: int | None = None) -> tuple[np.ndarray, float]:
+    """``argmin_{x ≥ 0} |A x - b|₂`` and the residual norm, by Lawson–Hanson's active set.
+
+    The algorithm NNLS of Lawson & Hanson (1974/1995, ch. 23), as
+    :func:`scipy.optimize.nnls` runs it (the same ``A x`` and residual to rounding,
+    and ``x`` where it is unique; here in numpy so that a bake need not import
+    scipy, ~0.2–0.7 s in a fresh process): start from ``x = 0`` with
+    every variable held at its bound; repeatedly free the variable of largest
+    gradient ``w = Aᵀ(b - A x)``, solve the least-squares problem on the free
+    set, and, while that solution is not positive, step back to the boundary
+    and hold the variables that reached zero.  Stops when no held variable has
+    ``w_j > tol`` (``tol = 10 ε max(m, n) ‖A‖₁ ‖b‖∞``); the KKT conditions
+    ``x ≥ 0``, ``w ≤ 0`` where ``x = 0``, ``w = 0`` where ``x > 0`` then hold to
+    rounding.  A variable whose own least-squares value is not positive when
+    freed is held again at once (the classical guard against cycling on
+    rounding).  Raises ``RuntimeError`` after ``maxiter`` (default ``3 n``)
+    outer iterations.
+
+    Parameters
+    ----------
+    a : array_like ``(m, n)``
+    b : array_like ``(m,)``
+    maxiter : int, optional
+
+    Returns
+    -------
+    x : ndarray ``(n,)``, ``x ≥ 0``
+    rnorm : float, ``|A x - b|₂``
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64).reshape(-1)
+    m, n = a.shape
+    if b.shape != (m,):
+        raise ValueError(f"b has {b.size} entries for {m} rows")
+    maxiter = 3 * n if not maxiter else int(maxiter)
+    eps = np.finfo(np.float64).eps
+    norm_a = float(np.abs(a).sum(axis=0).max(initial=0.0))
+    tol = 10.0 * eps * max(m, n) * max(norm_a * float(np.abs(b).max(initial=0.0)), 1e-300)
+    x = np.zeros(n)
+    free = np.zeros(n, dtype=bool)
+    skip = np.zeros(n, dtype=bool)  # freed, not positive on its own: held until x moves
+    w = a.T @ b
+    steps = 0
+    while True:
+        cand = np.where(free | skip, -np.inf, w)
+        j = int(np.argmax(cand)) if n else 0
+        if not (n and cand[j] > tol):
+            break
+        steps += 1
+        if steps > maxiter:
+            raise RuntimeError(f"NNLS: no convergence in {maxiter} iterations")
+        free[j] = True
+        idx = np.flatnonzero(free)
+        z = np.linalg.lstsq(a[:, idx], b, rcond=None)[0]
+        if z[np.searchsorted(idx, j)] <= 0.0:
+            free[j], skip[j] = False, True
+            continue
+        while idx.size and np.any(z <= 0.0):
+            # step from x towards z until the first free variable reaches 0; hold those at 0
+            q = np.flatnonzero(z <= 0.0)
+            xq = x[idx[q]]
+            ratio = xq / (xq - z[q])
+            k = int(np.argmin(ratio))
+            x[idx] += ratio[k] * (z - x[idx])
+            x[idx[q[k]]] = 0.0
+            held = idx[x[idx] <= 0.0]
+            free[held] = False
+            x[held] = 0.0
+            idx = np.flatnonzero(free)
+            z = np.linalg.lstsq(a[:, idx], b, rcond=None)[0] if idx.size else z[:0]
+        x[:] = 0.0
+        x[idx] = z
+        skip[:] = False
+        w = a.T @ (b - a @ x)
+    return x, float(np.linalg.norm(a @ x - b))
+
+
 def _distinct(p: np.ndarray, v: np.ndarray, angle: float = 1e-4) -> np.ndarray:
     """Points ``p``, lowest ``v`` first, without those within ``angle`` rad of a kept one."""
     keep: list[int] = []
@@ -582,6 +701,7 @@ def optimal_nonnegative(
     lowest: int = 256,
     iterations: int = 30,
     max_iterations: int = 60,
+    solver: str = "scipy",
 ) -> tuple[np.ndarray, dict]:
     """The closest non-negative order-n irradiance function, per channel.
 
@@ -603,7 +723,8 @@ def optimal_nonnegative(
        ``G_j = Y_f(n_j)`` (``f``: the free coefficients), whose Lagrange
        dual is ``min_{λ ≥ 0} |Gᵀλ + t|²`` with ``u = t + Gᵀλ`` — a
        non-negative least-squares problem, solved exactly (to rounding) by
-       Lawson–Hanson's active-set NNLS (:func:`scipy.optimize.nnls`).  NNLS's
+       Lawson–Hanson's active-set NNLS (:func:`scipy.optimize.nnls`; :func:`nnls`
+       with ``solver="numpy"``).  NNLS's
        optimality conditions are the QP's KKT conditions: ``λ ≥ 0``,
        ``G u ≥ 0``, ``λ_j (G u)_j = 0``.
     2. The refined low points of the fit (the search of
@@ -648,6 +769,11 @@ def optimal_nonnegative(
         search (:func:`min_irradiance`).
     max_iterations : int
         QP solves per channel before the band-0 fallback.
+    solver : {"scipy", "numpy"}
+        The NNLS of step 1: :func:`scipy.optimize.nnls` (default) or :func:`nnls`, the
+        same Lawson–Hanson algorithm in numpy (no scipy import; what the ringing
+        advice uses).  Their fits agree to the method's precision (the certified
+        minimum, and ``2δ`` RMS), not bit for bit.
 
     Returns
     -------
@@ -672,7 +798,7 @@ def optimal_nonnegative(
     if not np.all(np.isfinite(c2)):
         raise NumericalError("--window optimal: non-finite coefficients")
     free = _free_mask(n, irradiance)
-    lattice, _ = _grid_basis(int(grid), n)
+    lattice, lattice_basis = _grid_basis(int(grid), n)
     search = {"grid": int(grid), "seeds": int(seeds), "iterations": int(iterations)}
     search.update(lowest=int(lowest), freeze=True)
     out = c2.copy()
@@ -680,8 +806,15 @@ def optimal_nonnegative(
     scales = [_channel_scale(c2[:, ch]) for ch in range(nc)]
     floors = [-float(tolerance) * v for v in scales]
     x0 = np.where(free[:, None], c2, 0.0)
-    v0, _ = min_irradiance(x0, **search)
-    mins = [float(v) for v in v0]
+    # a channel whose lattice minimum is below its floor (by more than the rounding of
+    # re-evaluating it) is fitted whatever the refined search finds, and its minimum is
+    # then the fit's: when every channel is such, the first search is not needed
+    slack = 2e-12 * np.abs(x0).sum(axis=0)
+    if _LATTICE_PRECHECK and np.all((lattice_basis @ x0).min(axis=0) < np.array(floors) - slack):
+        mins = [-math.inf] * nc
+    else:
+        v0, _ = min_irradiance(x0, **search)
+        mins = [float(v) for v in v0]
     its, ncons = [0] * nc, [0] * nc
     support = [np.zeros((0, 3))] * nc
     mult = [np.zeros(0)] * nc
@@ -696,6 +829,7 @@ def optimal_nonnegative(
             [float(margin) * scales[ch] for ch in todo],
             search,
             max_iterations,
+            solver,
         )
         for k, ch in enumerate(todo):
             out[:, ch] = res[0][k]
@@ -712,7 +846,7 @@ def optimal_nonnegative(
     rms = np.linalg.norm(d, axis=0) / math.sqrt(4.0 * math.pi)
     info = {
         "method": OPTIMAL_METHOD,
-        "solver": _OPTIMAL_SOLVER,
+        "solver": _OPTIMAL_SOLVER.replace("scipy.optimize.nnls", _SOLVER_NAMES[solver]),
         "tolerance": float(tolerance),
         "margin": float(margin),
         "iterations": [int(v) for v in its],
