@@ -26,6 +26,13 @@ instead of the installed one (e.g. a copy of an older ``projection.py``);
 ``--baseline PATH`` times it *as well*, alternating with the installed one per
 map and order, for before/after tables that saw the same load.
 
+The projection's own threads (``shbake.core.projection.THREADS``: by default
+the caller plus one helper per idle core, for calls heavy enough to gain) are
+left as the library decides them in every mode; ``--threads N`` fixes them
+(``--threads 1``: the projection on the calling thread alone).  The end-to-end
+targets (``shbake project`` against a bare decode) are measured by
+``benchmarks/bench_e2e.py``.
+
 Test maps are written once to a cache folder (``$TMPDIR/shbake-bench``): a
 smooth sky with noise, float32, ZIP compression, ``envmap`` set.  With the
 optional ``bench`` extra (ducc0, pyshtools) the same arrays are projected by
@@ -407,8 +414,10 @@ def sweep(widths, faces, modes, orders=range(1, 17), baseline=None):
     for mode in modes:
         with mode_context(mode):
             print()
+            threads = getattr(PROJ, "THREADS", None)
             print(
-                f"mode {mode}: BLAS threads {_blas_threads()}"
+                f"mode {mode}: BLAS threads {_blas_threads()}, projection threads "
+                + ("auto (idle cores)" if threads is None else str(threads))
                 + (", 2 busy processes" if mode == "busy" else "")
             )
             print(
@@ -468,6 +477,9 @@ def main():
     ap.add_argument(
         "--modes", default=",".join(MODES), help=f"sweep modes, comma-separated ({MODES})"
     )
+    ap.add_argument(
+        "--threads", type=int, help="fix the projection's threads (default: the library's)"
+    )
     ap.add_argument("--module", help="time the projection module at this path instead")
     ap.add_argument(
         "--baseline", help="in the sweep, also time the projection module at this path (A/B)"
@@ -475,6 +487,8 @@ def main():
     args = ap.parse_args()
     if args.module:
         _use_module(args.module)
+    if args.threads is not None:
+        PROJ.THREADS = args.threads
     print(f"projection module: {PROJ.__file__}")
     if not args.sweep_only:
         with threadpool_limits(1) if threadpool_limits else contextlib.nullcontext():

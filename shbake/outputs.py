@@ -15,7 +15,6 @@ import dataclasses
 import numpy as np
 
 from shbake.errors import UsageError
-from shbake.lights import read_lights
 from shbake.settings import MapSize, PixelPolicy, ReadOptions, parse_map_size
 from shbake.source import open_envmap, traverse
 
@@ -119,6 +118,7 @@ def project_outputs(
     again as it was read (its settings) for the preview and for verify.
     Adds a ``verify`` section to ``res.coeffs`` when ``verify``.
     """
+    from shbake.lights import read_lights  # here, not at import: it loads core.lights
     from shbake.render import (
         check_pixel_range,
         remedies_for,

@@ -535,8 +535,7 @@ def _warm_tables(env: EnvMap, n: int, s: BakeSettings):
 
     def build():
         try:
-            projection.latlong_row_weights(h, n)
-            projection.latlong_column_weights(w, n)
+            projection.prepare_latlong(w, h, n)
             if s.lights != 0:
                 from shbake.core.truncation import tail_power_factor
 

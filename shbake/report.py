@@ -499,10 +499,7 @@ def _blas_limit(threads: int | None):
 
 def _clear_projection_caches() -> None:
     """Forget the projection's weight tables: every timed run is a cold, one-shot bake."""
-    for name in ("latlong_column_weights", "latlong_row_weights", "_aux_to_world", "_cube_tables"):
-        fn = getattr(_projection, name, None)
-        if hasattr(fn, "cache_clear"):
-            fn.cache_clear()
+    _projection.clear_caches()
 
 
 def pareto_front(points: list[tuple[float, float]], noise=None) -> list[bool]:

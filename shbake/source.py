@@ -17,6 +17,7 @@ This module reads pixels and knows layouts; it knows no SH.
 from __future__ import annotations
 
 import math
+import threading
 import time
 import warnings
 from collections.abc import Callable
@@ -333,13 +334,14 @@ def _check_ldr(path: str, reader, policy: PixelPolicy) -> None:
 def row_blocks(env: EnvMap):
     """``(first row, planes)`` of a lat-long map read a block of rows at a time, the pixel
     policy applied (``nonfinite="clamp"`` to the range in ``env.stats``, which a first
-    :func:`traverse` found): a generator, so at most one block is in memory."""
+    :func:`traverse` found): a generator, the next block read while the caller works on
+    this one (:func:`_read_ahead`), so at most two blocks are in memory."""
     reader, policy = env.header, env.pixels
     step = reader.block_rows(max(1 << 20, env.read.memory_limit // 16))
     hi = env.stats["max_value"] if env.stats else 0.0
     lo = env.stats["min_value"] if env.stats else 0.0
-    for y0 in range(0, env.height, step):
-        planes = reader.read_rows(y0, min(env.height, y0 + step))
+    starts = list(range(0, env.height, step))
+    for y0, planes in _read_ahead(starts, lambda y: reader.read_rows(y, min(env.height, y + step))):
         yield y0, _fix_block(planes, policy.nonfinite, policy.negative, hi, lo)
 
 
@@ -387,11 +389,15 @@ def traverse(
     t_read = 0.0
 
     def read(y0, y1):
+        return reader.read_rows(y0, y1)
+
+    def spans_read(spans):  # (span, blocks); t_read: the time spent waiting for them
         nonlocal t_read
         t = time.perf_counter()
-        planes = reader.read_rows(y0, y1)
-        t_read += time.perf_counter() - t
-        return planes
+        for span, blks in _read_ahead(spans, blocks):
+            t_read += time.perf_counter() - t
+            yield span, blks
+            t = time.perf_counter()
 
     strip = env.layout == "cube-strip"
     if strip:
@@ -409,8 +415,7 @@ def traverse(
         return [(a, read(a, b))]
 
     going = True
-    for span in spans:
-        read_blocks = blocks(span)
+    for span, read_blocks in spans_read(spans):
         for y0, planes in read_blocks:
             if stats.scan(planes, y0) and policy.nonfinite != "zero":
                 going = False  # error: count them all; clamp: needs the global range first
@@ -426,13 +431,54 @@ def traverse(
         hi, lo = env.stats["max_value"], env.stats["min_value"]
         if restart is not None:
             restart()
-        for span in spans:
+        for span, read_blocks in spans_read(spans):
             kernel(
                 span[0],
                 [(y0, _fix_block(p, policy.nonfinite, policy.negative, hi, lo))
-                 for y0, p in blocks(span)],
+                 for y0, p in read_blocks],
             )  # fmt: skip
     return t_read
+
+
+def _read_ahead(items: list, read: Callable):
+    """``(item, read(item))`` for every item, ``read`` of the next item running in a
+    thread while the caller works on the current one.
+
+    The decoders release the GIL for most of a read, so a block is decoded
+    while the previous one is scanned and projected; one read ahead, so at
+    most two blocks are in memory.  The read in flight is always waited for
+    (also when the caller stops early or fails): no decode, and none of its
+    captured output descriptors, outlives the traversal.  Errors of a read
+    are raised in the caller, in order.
+    """
+    if len(items) < 2:
+        for item in items:
+            yield item, read(item)
+        return
+    box: dict = {}
+
+    def fetch(item):
+        try:
+            box["value"] = read(item)
+        except BaseException as e:  # noqa: BLE001 - raised in the caller
+            box["error"] = e
+
+    pending = threading.Thread(target=fetch, args=(items[0],), name="shbake-read", daemon=True)
+    pending.start()
+    try:
+        for i, item in enumerate(items):
+            pending.join()
+            if "error" in box:
+                raise box.pop("error")
+            value = box.pop("value")
+            if i + 1 < len(items):
+                pending = threading.Thread(
+                    target=fetch, args=(items[i + 1],), name="shbake-read", daemon=True
+                )
+                pending.start()
+            yield item, value
+    finally:
+        pending.join()
 
 
 class _Stats:

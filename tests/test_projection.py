@@ -288,3 +288,119 @@ def test_cube_rows_of_all_faces_equal_whole_faces(cached, monkeypatch):
     for a, b in ((9, 13), (0, 4), (4, 9)):  # across the middle row, in any order
         p.add_rows(a, faces[:, a:b])
     assert np.max(np.abs(p.result() - whole)) <= 1e-14 * np.abs(whole).max()
+
+
+# ------------------------------------------------------------------ lat-long layouts, any order
+
+
+def _texel_integrals(w, h, texels, order, nodes=12):
+    """``∫_texel Y_k dω`` of texels ``[(row, col)]`` by a ``nodes²`` Gauss–Legendre rule in
+    (lat, lon) with the ``cos lat`` Jacobian: independent of the projection's closed-form
+    column integrals and row quadrature, exact to rounding for these texel sizes."""
+    t, wq = np.polynomial.legendre.leggauss(nodes)
+    lat_e, lon_e = L.latlong_lat_edges(h), L.latlong_lon_edges(w)
+    out = []
+    for r, c in texels:
+        la0, la1, lo0, lo1 = lat_e[r + 1], lat_e[r], lon_e[c + 1], lon_e[c]
+        lat = 0.5 * (la0 + la1) + 0.5 * (la1 - la0) * t
+        lon = 0.5 * (lo0 + lo1) + 0.5 * (lo1 - lo0) * t
+        la, lo = np.meshgrid(lat, lon, indexing="ij")
+        d = np.stack([np.sin(lo) * np.cos(la), np.sin(la), np.cos(lo) * np.cos(la)], axis=-1)
+        wgt = np.outer(wq, wq) * np.cos(la) * 0.25 * (la1 - la0) * (lo1 - lo0)
+        out.append(np.einsum("ijk,ij->k", sh_eval(d, order), wgt))
+    return np.array(out)
+
+
+def _sparse_map(rng, w, h, count=12):
+    """A constant background plus ``count`` random texels, and its exact projection."""
+    img = np.full((h, w, 2), 0.75)
+    rows, cols = rng.integers(0, h, count), rng.integers(0, w, count)
+    vals = rng.uniform(-2, 40, size=(count, 2))
+    img[rows, cols] += vals
+
+    def truth(order):
+        t = _texel_integrals(w, h, list(zip(rows, cols, strict=True)), order).T @ vals
+        t[0] += 0.75 * SQRT_4PI
+        return t
+
+    return img, truth
+
+
+@pytest.mark.parametrize(
+    "w,h,chunk_values",
+    [(64, 32, None), (37, 19, 64), (40, 20, 48), (2050, 1025, None)],
+)
+def test_latlong_every_order_equals_texel_integrals(w, h, chunk_values, monkeypatch):
+    # both layouts (the first release's for orders <= 8 on maps up to 1024 wide, the
+    # chunked, padded one otherwise), chunks of every size, padded columns, against
+    # exact texel integrals: orders 1-16
+    import shbake.core.projection as P
+
+    if chunk_values is not None:
+        monkeypatch.setattr(P, "_CHUNK_VALUES", chunk_values)
+        P._latlong_tables.cache_clear()
+    img, truth = _sparse_map(np.random.default_rng(w), w, h)
+    for order in (1, 2, 3, 5, 8, 9, 12, 16):
+        t = P._latlong_tables(w, h, order)
+        assert t.stable == (order <= 8 and w <= 1024)
+        if chunk_values is not None and not t.stable:
+            assert len(t.spans) > 1 and t.spans[-1][1] == w
+        want = truth(order)
+        got = P.project_latlong(img, order)
+        assert np.max(np.abs(got - want)) <= 1e-13 * np.abs(want).max(), (w, order)
+    P._latlong_tables.cache_clear()
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_latlong_blocks_on_any_threads_equal_one_thread(threads, monkeypatch):
+    # the blocks of one call run on helper threads; every block is the same product on
+    # whichever thread, so the coefficients are equal bit for bit
+    import shbake.core.projection as P
+
+    rng = np.random.default_rng(4)
+    planes = [rng.uniform(0, 5, size=(96, 2048)).astype(np.float32) for _ in range(3)]
+    monkeypatch.setattr(P, "THREADS", 1)
+    want = {n: P.project_latlong(planes, n) for n in (3, 9, 16)}
+    monkeypatch.setattr(P, "THREADS", threads)
+    names = set()
+    matmul = np.matmul
+
+    def spy(*a, **k):  # slow blocks: the helpers start before the caller has taken them all
+        import threading
+        import time
+
+        names.add(threading.current_thread().name)
+        time.sleep(0.002)
+        return matmul(*a, **k)
+
+    monkeypatch.setattr(np, "matmul", spy)
+    for n, w in want.items():
+        assert np.array_equal(P.project_latlong(planes, n), w), n
+    if threads > 1:  # (a loaded machine may leave them no block; then none ran)
+        assert names <= {"MainThread", "shbake-project"}
+
+
+def test_clear_caches_forgets_every_table():
+    import shbake.core.projection as P
+
+    img = np.ones((8, 16, 1))
+    P.project_latlong(img, 9)
+    P.project_cube(np.ones((6 * 4, 4, 1)), 3)
+    P.clear_caches()
+    tables = [getattr(P, name) for name in dir(P) if hasattr(getattr(P, name), "cache_info")]
+    assert tables and all(t.cache_info().currsize == 0 for t in tables)
+
+
+def test_prepare_latlong_builds_the_tables_the_projection_uses():
+    import shbake.core.projection as P
+
+    P.clear_caches()
+    P.prepare_latlong(64, 32, 12)
+    assert P._latlong_tables.cache_info().currsize == 1
+    assert P._aux_to_world.cache_info().currsize == 1
+    img = np.random.default_rng(2).random((32, 64, 3))
+    hits = P._latlong_tables.cache_info().hits
+    got = P.project_latlong(img, 12)
+    assert P._latlong_tables.cache_info().hits == hits + 1
+    P.clear_caches()
+    assert np.array_equal(got, P.project_latlong(img, 12))

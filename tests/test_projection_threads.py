@@ -21,10 +21,11 @@ def _blas_threads():
 
 
 @pytest.fixture
-def two_blas_threads():
+def two_blas_threads(monkeypatch):
     """BLAS at two threads for the test (the state the library must leave alone)."""
     if not _blas_threads():
         pytest.skip("no BLAS library that threadpoolctl can see")
+    monkeypatch.setattr(P, "BLAS_ONE_THREAD", False)  # whatever the environment says
     with threadpoolctl.threadpool_limits(2, user_api="blas"):
         if set(_blas_threads()) != {2}:
             pytest.skip("BLAS cannot be set to two threads here")
@@ -146,3 +147,109 @@ def test_streamed_rows_equal_the_whole_map():
         for r0 in range(0, 96, 13):
             p.add_rows(r0, [q[r0 : r0 + 13] for q in planes])
         assert np.max(np.abs(p.result() - whole)) <= 1e-14 * np.abs(whole).max(), n
+
+
+# ------------------------------------------------------------------ the projection's own threads
+
+
+def test_run_blocks_covers_every_block_once_and_raises_a_block_error(monkeypatch):
+    monkeypatch.setattr(P, "THREADS", 3)
+    seen, states = [], []
+
+    def state():
+        states.append(threading.current_thread().name)
+        return []
+
+    P._run_blocks(50, lambda i, s: seen.append(i), state, macs=1 << 30)
+    assert sorted(seen) == list(range(50))
+    assert len(states) <= 3  # one state per thread that took a block
+
+    def work(i, s):
+        if i == 7:
+            raise ZeroDivisionError("block 7")
+
+    with pytest.raises(ZeroDivisionError, match="block 7"):
+        P._run_blocks(40, work, list, macs=1 << 30)
+
+
+def test_helpers_take_blocks_and_the_caller_waits_for_blocks_in_progress(monkeypatch):
+    monkeypatch.setattr(P, "THREADS", 2)
+    taken = threading.Event()
+    done = []
+
+    def work(i, s):
+        if threading.current_thread().name == "shbake-project":
+            taken.set()
+            threading.Event().wait(0.05)  # a slow helper block: the caller must wait for it
+        else:
+            assert taken.wait(30), "no helper took a block"
+        done.append(i)
+
+    P._run_blocks(8, work, list, macs=1 << 30)
+    assert sorted(done) == list(range(8))
+
+
+def test_small_or_memory_bound_calls_stay_on_the_caller(monkeypatch):
+    monkeypatch.setattr(P, "THREADS", None)
+    assert P._thread_count(P._PARALLEL_MIN_MACS - 1, True) == 1
+    assert P._thread_count(1 << 40, False) == 1
+    assert 1 <= P._thread_count(1 << 40, True) <= P.MAX_THREADS
+    monkeypatch.setattr(P, "_idle_cores", lambda: 0)  # a loaded machine: no helper
+    assert P._thread_count(1 << 40, True) == 1
+
+
+def test_helpers_start_again_in_a_forked_child(monkeypatch):
+    # the helpers of the parent do not exist in a forked child; a projection there starts
+    # its own (and gives the parent's coefficients)
+    import multiprocessing as mp
+
+    monkeypatch.setattr(P, "THREADS", 2)
+    ll, _ = _maps()
+    big = np.tile(ll, (4, 16, 1))  # (256, 2048, 3)
+    want = P.project_latlong(big, 12)
+    assert P._pool_size >= 1
+    with mp.get_context("fork").Pool(1) as pool:
+        got = pool.apply_async(_project_in_child, (big,)).get(timeout=60)
+    assert np.array_equal(got, want)
+
+
+def _project_in_child(img):
+    P.THREADS = 2
+    return P.project_latlong(img, 12)
+
+
+def test_blas_started_with_one_thread_skips_the_limit(two_blas_threads, monkeypatch):
+    # (`shbake project` starts BLAS with one thread; then there is nothing to limit)
+    monkeypatch.setattr(P, "BLAS_ONE_THREAD", True)
+    with P.one_blas_thread():
+        assert set(_blas_threads()) == {2}
+    assert P._blas_users == 0
+
+
+def test_the_project_command_starts_blas_with_one_thread(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import os, sys\n"
+        "from shbake.cli import _start_blas_single_threaded\n"
+        "_start_blas_single_threaded(sys.argv[1:])\n"
+        "import shbake.core.projection as P\n"
+        "print(os.environ.get('OPENBLAS_NUM_THREADS'), P._blas_one_thread())\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.endswith("NUM_THREADS")}
+    run = [sys.executable, "-c", code]
+    out = subprocess.run(run + ["project", "x.exr"], env=env, capture_output=True, text=True)
+    assert out.stdout.split() == ["1", "True"], out.stderr
+    out = subprocess.run(run + ["verify", "x.exr"], env=env, capture_output=True, text=True)
+    assert out.stdout.split() == ["None", "False"], out.stderr
+    env["OPENBLAS_NUM_THREADS"] = "2"  # the user's choice stands, and is limited per call
+    out = subprocess.run(run + ["project", "x.exr"], env=env, capture_output=True, text=True)
+    assert out.stdout.split() == ["2", "False"], out.stderr
+
+
+def test_the_command_line_and_the_projection_read_the_same_variables():
+    import shbake.cli
+
+    assert shbake.cli.BLAS_THREAD_VARIABLES == P.BLAS_THREAD_VARIABLES

@@ -93,3 +93,80 @@ def test_sha256_in_the_coefficients(tmp_path, rng):
     path = str(tmp_path / "s.exr")
     write_image(path, rng.random((32, 64, 3)).astype(np.float32), envmap="latlong")
     assert project_file(path).coeffs.source["sha256"] == file_sha256(path)
+
+
+def test_read_ahead_in_order_errors_in_order_and_no_read_left_running():
+    import threading
+    import time
+
+    from shbake.source import _read_ahead
+
+    running = []
+
+    def read(i):
+        running.append(i)
+        time.sleep(0.002)
+        if i == 3:
+            raise OSError("block 3")
+        running.remove(i)
+        return i * i
+
+    got = []
+    with pytest.raises(OSError, match="block 3"):
+        for i, v in _read_ahead(list(range(6)), read):
+            got.append((i, v))
+    assert got == [(0, 0), (1, 1), (2, 4)]
+    assert running == [3] and not [t for t in threading.enumerate() if t.name == "shbake-read"]
+    gen = _read_ahead(list(range(5)), lambda i: i)  # a caller that stops early
+    assert next(gen) == (0, 0)
+    gen.close()
+    assert not [t for t in threading.enumerate() if t.name == "shbake-read"]
+    assert list(_read_ahead([7], lambda i: -i)) == [(7, -7)]
+
+
+def test_streamed_traverse_equals_the_whole_map(tmp_path, rng):
+    from shbake.settings import ReadOptions
+    from shbake.source import open_envmap, traverse
+
+    path = str(tmp_path / "t.exr")
+    img = rng.random((400, 800, 3)).astype(np.float32)
+    img[5, 7, 1] = -0.5
+    write_image(path, img, envmap="latlong")
+    read = ReadOptions(memory_limit=1 << 21)  # blocks of 1 MiB (the least): four spans
+    with open_envmap(path, read, stream=True, decode=False) as env:
+        got = []
+        traverse(env, lambda start, blocks: got.append((start, [p.copy() for p in blocks[0][1]])))
+        assert env.stats["negative_values"] == 1
+    assert [g[0] for g in got] == sorted(g[0] for g in got) and len(got) > 3
+    rows = np.concatenate([np.stack(p) for _, p in got], axis=1)
+    assert np.array_equal(rows, np.moveaxis(img, -1, 0))
+
+
+def test_background_hash_of_small_and_large_files(tmp_path):
+    from shbake.io.images import BackgroundSha256
+
+    small, large = tmp_path / "s.bin", tmp_path / "l.bin"
+    small.write_bytes(b"x" * 1000)
+    large.write_bytes(b"y" * (BackgroundSha256.SYNC_HASH_BYTES + 1))
+    for p in (small, large):
+        bg = BackgroundSha256(str(p))
+        assert (bg._thread is None) == (p == small)
+        assert bg.result() == file_sha256(str(p)) == bg.result()
+    with pytest.raises(FileNotFoundError):
+        BackgroundSha256(str(tmp_path / "missing.bin")).result()
+
+
+def test_captured_output_of_the_c_library_stays_out_of_stdout(capfd):
+    import ctypes
+
+    from shbake.io.images import _captured_fds
+
+    with _captured_fds() as text:
+        libc = ctypes.CDLL(None)
+        libc.printf(b"from C\n")
+        libc.fflush(None)
+        print("from python")
+        seen = text()
+    assert "from C" in seen and "from python" in seen
+    out = capfd.readouterr()
+    assert "from C" not in out.out and "from python" not in out.out

@@ -4,17 +4,40 @@ Each command lives in its own module and is imported only when it runs, so
 ``shbake --help`` and every command start fast.  Commands parse options,
 call the library and report; errors become one line on stderr and the exit
 code of :mod:`shbake.errors`.
+
+Commands whose BLAS work runs on one thread by design
+(:data:`ONE_BLAS_THREAD_COMMANDS`: the projection's block products, see
+:mod:`shbake.core.projection`) start BLAS with one thread: the usual
+environment variables (:data:`BLAS_THREAD_VARIABLES`) are set to 1, unless
+already set, before numpy is first imported.  OpenBLAS then starts no thread
+pool (tens of ms of ``import numpy`` on a busy 2-core machine), and the
+projection, seeing every variable at 1, has no limit to set per call
+(threadpoolctl's import and library scan, ~10 ms, are skipped).
 """
 
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 
 import click
 
 from shbake.cli.common import run_command
 
 __all__ = ["main"]
+
+#: Commands that start BLAS with one thread (see the module docstring).
+ONE_BLAS_THREAD_COMMANDS = frozenset({"project"})
+
+#: The variables OpenBLAS, MKL, BLIS and OpenMP read their thread count from (the
+#: projection reads the same ones: ``shbake.core.projection.BLAS_THREAD_VARIABLES``).
+BLAS_THREAD_VARIABLES = (
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "BLIS_NUM_THREADS",
+    "OMP_NUM_THREADS",
+)
 
 #: command name -> "module:attribute"
 COMMANDS = {
@@ -61,6 +84,17 @@ def _group():
     """
 
 
+def _start_blas_single_threaded(args: list[str]) -> None:
+    """For :data:`ONE_BLAS_THREAD_COMMANDS`, start BLAS with one thread: set the
+    variables the user has not set, if numpy is not imported yet (a running BLAS keeps
+    its threads)."""
+    if not args or args[0] not in ONE_BLAS_THREAD_COMMANDS or "numpy" in sys.modules:
+        return
+    for var in BLAS_THREAD_VARIABLES:
+        os.environ.setdefault(var, "1")
+
+
 def main(argv=None):
     """Entry point of the ``shbake`` console script."""
+    _start_blas_single_threaded(sys.argv[1:] if argv is None else list(argv))
     return run_command(_group, argv)

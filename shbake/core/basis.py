@@ -57,19 +57,25 @@ def legendre_normalized(z: np.ndarray, order: int) -> np.ndarray:
     """
     z = np.asarray(z, dtype=np.float64)
     n = check_order(order)
-    out = np.zeros(z.shape + (n, n), dtype=np.float64)
-    pmm = np.full(z.shape, _INV_SQRT_4PI)
+    # computed as [l, m, point] (each step one contiguous pass over the points), then laid
+    # out as [..., l, m]
+    zf = z.reshape(-1)
+    t = np.zeros((n, n, zf.size), dtype=np.float64)
+    pmm = np.full(zf.shape, _INV_SQRT_4PI)
     for m in range(n):
         if m > 0:
             pmm = pmm * (-math.sqrt((2 * m + 1) / (2 * m)))
-        out[..., m, m] = pmm
+        t[m, m] = pmm
         if m + 1 < n:
-            out[..., m + 1, m] = z * math.sqrt(2 * m + 3) * pmm
-        for l in range(m + 2, n):  # noqa: E741
-            a = math.sqrt((4 * l * l - 1) / (l * l - m * m))
-            b = math.sqrt(((l - 1) ** 2 - m * m) / (4 * (l - 1) ** 2 - 1))
-            out[..., l, m] = a * (z * out[..., l - 1, m] - b * out[..., l - 2, m])
-    return out
+            t[m + 1, m] = zf * math.sqrt(2 * m + 3) * pmm
+    # the three-term recurrence in l, every m < l - 1 at once (the same operations, in the
+    # same order, as one m at a time: the values do not depend on the vectorisation)
+    for l in range(2, n):  # noqa: E741
+        m = np.arange(l - 1)
+        a = np.sqrt((4 * l * l - 1) / (l * l - m * m))[:, None]
+        b = np.sqrt(((l - 1) ** 2 - m * m) / (4 * (l - 1) ** 2 - 1))[:, None]
+        t[l, : l - 1] = a * (zf * t[l - 1, : l - 1] - b * t[l - 2, : l - 1])
+    return np.ascontiguousarray(np.moveaxis(t, (0, 1), (-2, -1))).reshape(z.shape + (n, n))
 
 
 def sh_eval(dirs: np.ndarray, order: int) -> np.ndarray:

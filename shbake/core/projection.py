@@ -21,11 +21,18 @@ separable:
 * one fixed, exact band-wise rotation from the auxiliary frame back to the
   world frame (:func:`shbake.core.basis.sh_linear_map_matrix` of ``Q``).
 
-Rows are converted to float64 in blocks of at most 512 KiB (they stay in
-cache for the matrix product that follows), so the working memory is
-``O(W · n)`` beyond the input.  (Folding the mirror symmetry ``φ → -φ`` of
-the column grid halves the flops but costs two more passes over the block;
-measured here it was slower up to order 6.)
+Rows are converted to float64 in blocks of about 1 MiB per thread (they
+stay in cache for the matrix products that follow), so the working memory
+is ``O(W · n)`` beyond the input.  The products take two layouts
+(:class:`_LatLongTables`): orders up to 8 on maps up to 1024 wide keep the
+products of the first release, bit for bit (coeffs.json bytes are promised
+stable there); other maps and orders pad the ``2n - 1`` Fourier columns to a
+multiple of 8, cut wide rows into chunks whose weights stay in cache, and
+contract the rows band by band with batched products (equal to the first
+layout within a few 1e-16 of max|c|).  Either way a texel costs one float64
+conversion and ``2n - 1`` multiply-adds; the folds that exploit the column
+grid's symmetries (``φ → -φ``, ``φ → φ + π``) halve the multiply-adds but
+each costs a pass over the block, which here costs as much as it saves.
 
 Cube maps
 ---------
@@ -40,7 +47,11 @@ times the column polynomials form one per-row kernel shared by the row and
 its mirror image in all six faces, so a block of rows of every face is
 converted to float64 once and reduced by one row-batched matrix product
 (:class:`CubeProjector`).  The basis is taken at texel centres and weighted
-by exact texel solid angles, computed for a block of rows at a time.
+by exact texel solid angles, computed for a block of rows at a time.  (The
+band polynomials make high orders ill-conditioned: at order 16 any other
+rounding of these sums moves the result by up to ~5e-14 of max|c|, within
+the method's own ~1e-13 of the brute-force sums; so the cube products are
+kept as first released, bit for bit, at every order.)
 
 BLAS threads
 ------------
@@ -57,7 +68,25 @@ concurrent calls from several threads share one limit, which the last to
 finish lifts), and the block products are sized to at most ``100³``
 multiply-adds, which OpenBLAS runs through its single-threaded small-matrix
 kernel where it has one (faster than its blocked path for these shapes).
-Without threadpoolctl the products run with BLAS's own setting.
+Without threadpoolctl the products run with BLAS's own setting; a process
+that started BLAS with one thread (:data:`BLAS_ONE_THREAD`, as ``shbake
+project`` does) has nothing to limit.
+
+Threads of the projection
+-------------------------
+Parallelism comes from the projection itself instead: the blocks of rows of
+one call are independent (each writes its own rows of Fourier sums), so
+:func:`_run_blocks` hands them out, one at a time, to the calling thread and
+to helper threads (numpy releases the GIL in the conversions and products).
+Nothing waits at a barrier: a helper the machine does not schedule delays
+only the block it holds, and the caller does every block no helper has taken.
+Helpers are used only where they pay (:func:`_thread_count`): calls of at
+least ~0.5 ms of products with 8 or more multiply-adds per value read (a
+pass at memory speed gains nothing from a second core) and, by default, one
+helper per core that is idle at that moment — on a loaded machine a helper
+would wait for a core, and one descheduled while it holds the GIL stalls the
+caller.  :data:`THREADS` fixes the count.  The coefficients do not depend on
+the threads: every block is the same product on whichever thread.
 
 References
 ----------
@@ -71,6 +100,8 @@ from __future__ import annotations
 
 import functools
 import math
+import os
+import queue
 import threading
 from contextlib import contextmanager
 from functools import lru_cache
@@ -95,6 +126,8 @@ __all__ = [
     "latlong_column_weights",
     "latlong_row_weights",
     "one_blas_thread",
+    "clear_caches",
+    "prepare_latlong",
 ]
 
 #: Target size, in float64 values, of one block of rows (512 KiB: it stays in cache).
@@ -104,6 +137,32 @@ _BLOCK_VALUES = 1 << 16
 #: through its small-matrix kernel (SkylakeX and later), single-threaded and faster
 #: than its blocked path for these shapes.
 _GEMM_MNK = 100**3
+
+#: The variables OpenBLAS, MKL, BLIS and OpenMP read their thread count from when they
+#: start (``shbake.cli`` sets them to 1 for ``shbake project``).
+BLAS_THREAD_VARIABLES = (
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "BLIS_NUM_THREADS",
+    "OMP_NUM_THREADS",
+)
+
+#: Whether BLAS runs one thread in this process: ``None`` (the default) decides at the
+#: first projection, by every one of :data:`BLAS_THREAD_VARIABLES` being 1 (the process
+#: started BLAS so: set the variables before the first ``import numpy``).  Then
+#: :func:`one_blas_thread` has nothing to limit and does not import threadpoolctl (~10 ms
+#: with its scan of the loaded libraries).  ``False`` always limits.
+BLAS_ONE_THREAD: bool | None = None
+
+
+def _blas_one_thread() -> bool:
+    global BLAS_ONE_THREAD
+    if BLAS_ONE_THREAD is None:
+        BLAS_ONE_THREAD = all(
+            os.environ.get(var, "").strip() == "1" for var in BLAS_THREAD_VARIABLES
+        )
+    return BLAS_ONE_THREAD
+
 
 _blas_lock = threading.Lock()
 _blas_users = 0  # calls inside one_blas_thread, in every thread of the process
@@ -133,9 +192,13 @@ def one_blas_thread():
     sets the limit, the last to leave restores what BLAS had before (so one
     thread's exit never lifts the limit under another's products).  Other
     BLAS work in the process runs single-threaded meanwhile.  Costs a few
-    microseconds; a no-op without threadpoolctl.
+    microseconds; a no-op without threadpoolctl or when BLAS runs one thread anyway
+    (:data:`BLAS_ONE_THREAD`).
     """
     global _blas_users, _blas_limiter
+    if _blas_one_thread():
+        yield
+        return
     with _blas_lock:
         if _blas_users == 0:
             ctl = _controller()
@@ -160,6 +223,152 @@ def _single_blas_thread(method):
             return method(*args, **kwargs)
 
     return wrapper
+
+
+#: Threads the blocks of one projection call run on; ``None`` (the default): the
+#: calling thread, plus one helper per core idle at that moment for a call heavy enough
+#: to gain (:func:`_thread_count`), at most :data:`MAX_THREADS` in all.  The
+#: coefficients do not depend on it.
+THREADS: int | None = None
+
+#: The most threads ``THREADS = None`` runs a call on.
+MAX_THREADS = 4
+
+#: Calls with fewer multiply-adds than this (about 0.5 ms of products) run on the
+#: calling thread alone: waking a helper and handing blocks over costs more than it saves.
+_PARALLEL_MIN_MACS = 1 << 24
+
+_pool_lock = threading.Lock()
+_pool_jobs: queue.SimpleQueue | None = None  # callables for the helper threads
+_pool_size = 0  # helper threads started
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _idle_cores() -> int:
+    """Cores running nothing at this moment, by the runnable count of ``/proc/loadavg``.
+
+    The count includes the calling thread; where it cannot be read (not
+    Linux) every other core is taken as idle.
+    """
+    try:
+        with open("/proc/loadavg", "rb") as f:
+            running = int(f.read().split()[3].split(b"/")[0])
+    except (OSError, ValueError, IndexError):  # pragma: no cover - not Linux
+        return _cores() - 1
+    return max(0, _cores() - running)
+
+
+def _thread_count(macs: int, dense: bool) -> int:
+    """Threads for a call of ``macs`` multiply-adds (``dense``: at least 8 per value read).
+
+    :data:`THREADS` if set; else 1 for a small or memory-bound call (a second
+    thread does not speed up a pass at memory speed, and the handing over of
+    the GIL between two threads costs more than such blocks take), else the
+    calling thread plus one helper per idle core (:func:`_idle_cores`), at
+    most :data:`MAX_THREADS` in all: on a loaded machine a helper would wait
+    for a core, and a helper descheduled while it holds the GIL stalls the
+    caller too.
+    """
+    if THREADS is not None:
+        return max(1, int(THREADS))
+    if macs < _PARALLEL_MIN_MACS or not dense:
+        return 1
+    return max(1, min(MAX_THREADS, _cores(), 1 + _idle_cores()))
+
+
+def _helper_loop(jobs: queue.SimpleQueue) -> None:
+    while True:
+        jobs.get()()
+
+
+def _submit(job, count: int) -> None:
+    """Queue ``job`` ``count`` times for the helper threads, starting helpers as needed."""
+    global _pool_jobs, _pool_size
+    with _pool_lock:
+        if _pool_jobs is None:
+            _pool_jobs = queue.SimpleQueue()
+        while _pool_size < count:
+            threading.Thread(
+                target=_helper_loop, args=(_pool_jobs,), name="shbake-project", daemon=True
+            ).start()
+            _pool_size += 1
+        for _ in range(count):
+            _pool_jobs.put(job)
+
+
+def _forget_helpers() -> None:
+    # in a forked child the helper threads did not come along: start new ones when needed
+    global _pool_lock, _pool_jobs, _pool_size
+    _pool_lock, _pool_jobs, _pool_size = threading.Lock(), None, 0
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_helpers)
+
+
+def _run_blocks(count: int, work, state, macs: int, dense: bool = True) -> None:
+    """Call ``work(i, s)`` for every block ``i < count``, on up to :func:`_thread_count` threads.
+
+    ``s = state()`` is made once per thread that takes a block (its buffers).
+    Blocks are handed out one at a time to whichever thread is free — the
+    caller takes them too — so a thread that the machine does not schedule
+    delays only the block it holds, and the caller never waits for a helper
+    that has not started: once the caller finds no block left it closes the
+    queue and waits only for blocks in progress.  No block depends on another,
+    so the result does not depend on the threads.  The BLAS thread limit
+    (:func:`one_blas_thread`) is process-wide, so it holds in the helpers too.
+    """
+    threads = min(_thread_count(macs, dense), count)
+    if threads <= 1:
+        s = state()
+        for i in range(count):
+            work(i, s)
+        return
+    cond = threading.Condition()
+    box = {"next": 0, "busy": 0, "closed": False, "error": None}
+
+    def take():
+        with cond:
+            if box["closed"] or box["next"] >= count:
+                return None
+            i = box["next"]
+            box["next"] += 1
+            box["busy"] += 1
+            return i
+
+    def drain():
+        s = None
+        try:
+            while (i := take()) is not None:
+                try:
+                    if s is None:
+                        s = state()
+                    work(i, s)
+                finally:
+                    with cond:
+                        box["busy"] -= 1
+                        cond.notify_all()
+        except BaseException as e:  # noqa: BLE001 - handed to the caller
+            with cond:
+                box["closed"] = True
+                box["error"] = box["error"] or e
+
+    _submit(drain, threads - 1)
+    try:
+        drain()
+    finally:
+        with cond:
+            box["closed"] = True
+            while box["busy"]:
+                cond.wait()
+    if box["error"] is not None:
+        raise box["error"]
 
 
 def _as_image(image: np.ndarray) -> np.ndarray:
@@ -255,13 +464,115 @@ def latlong_row_weights(height: int, order: int) -> np.ndarray:
     return out
 
 
+#: Lat-long orders up to this one keep the block products and the row contraction that
+#: their coefficients were first published with (coeffs.json bytes are promised stable);
+#: higher orders use the faster layout of :class:`_LatLongTables`.
+_STABLE_ORDER = 8
+
+#: Columns up to which lat-long orders up to :data:`_STABLE_ORDER` keep their first
+#: products (all the bundled assets and shared HDRIs are this wide or narrower).
+_STABLE_WIDTH = 1024
+
+#: Most column weights (float64 values, 256 KiB) one block product of the faster layout
+#: contracts with: wider rows are cut into chunks (the products of the chunks are
+#: added), so that a chunk's weights stay in cache while the kernel sweeps the rows.
+_CHUNK_VALUES = 1 << 15
+
+#: Rows × channels of one block product in the faster layout (OpenBLAS's small-matrix
+#: kernel is fastest here with 24 rows of 1024 columns and 32 weight columns).
+_GEMM_ROWS = 24
+
+#: Target size, in float64 values, of the buffer a thread converts a block of rows
+#: into (1 MiB: it stays in the core's cache for the products that follow).
+_CONVERT_VALUES = 1 << 17
+
+
+class _LatLongTables:
+    """The weights of one ``(width, height, order)``, laid out for the block products.
+
+    ``col`` holds the column integrals ``∫ cos(mφ)`` (``m = 0..n-1``) then
+    ``∫ sin(mφ)`` (``m = 1..n-1``), ``k = 2n - 1`` columns
+    (:func:`latlong_column_weights`); ``row`` the per-row integrals times the
+    real basis' ``√2`` for ``m > 0`` (:func:`latlong_row_weights`), ``[j, l, m]``.
+
+    Orders up to :data:`_STABLE_ORDER` on maps up to :data:`_STABLE_WIDTH`
+    wide (``stable``) keep the products of the first release:
+    ``(rows·C, W) @ (W, k)`` over blocks of at most ``100³`` multiply-adds,
+    contracted with ``row`` by ``einsum``.  Other maps and orders pad ``k`` to
+    ``kp``, a multiple of 8 (whole vector registers; the padding is zero), cut
+    the columns into ``len(spans)`` chunks of at most ``kc`` columns
+    (``col[i]``: the weights of columns ``spans[i]``, at most 256 KiB, so that
+    they stay in cache while a block of rows sweeps them; a chunk's product is
+    added to the previous ones'), take :data:`_GEMM_ROWS` rows × channels per
+    product, and contract the rows by one batched product per Fourier column
+    (``row_m``: ``[m, j, l]``).  ``gather[k]`` is the row of the stacked
+    ``[(Fourier column, l), channel]`` sums that aux-frame coefficient
+    ``k = l² + l + m`` is (``cos m`` for ``m ≥ 0``, ``sin |m|`` for ``m < 0``).
+    """
+
+    def __init__(self, width: int, height: int, order: int):
+        n = order
+        k = 2 * n - 1
+        self.width, self.height, self.order, self.k = width, height, n, k
+        self.stable = n <= _STABLE_ORDER and width <= _STABLE_WIDTH
+        cos_w, sin_w = latlong_column_weights(width, n)
+        col = np.concatenate([cos_w, sin_w[:, 1:]], axis=1)  # (W, k)
+        scale = np.where(np.arange(n) > 0, math.sqrt(2.0), 1.0)
+        self.row = latlong_row_weights(height, n) * scale[None, None, :]
+        ls = np.repeat(np.arange(n), 2 * np.arange(n) + 1)
+        ms = np.arange(n * n) - ls * ls - ls  # flat k = l² + l + m
+        self.gather = np.where(ms >= 0, ms, n - 1 - ms) * n + ls
+        if self.stable:
+            self.kp, self.kc = k, width
+            self.spans = [(0, width)]
+            self.col = [np.ascontiguousarray(col)]
+            self.row_m = None
+        else:
+            self.kp = k if k < 8 else -(-k // 8) * 8
+            chunks = -(-width * self.kp // _CHUNK_VALUES)
+            self.kc = -(-width // chunks)
+            self.spans = [(c0, min(width, c0 + self.kc)) for c0 in range(0, width, self.kc)]
+            padded = np.zeros((width, self.kp))
+            padded[:, :k] = col
+            self.col = [np.ascontiguousarray(padded[c0:c1]) for c0, c1 in self.spans]
+            self.row_m = np.ascontiguousarray(self.row.transpose(2, 0, 1))  # [m, j, l]
+        for a in (*self.col, self.row, self.row_m, self.gather):
+            if a is not None:
+                a.flags.writeable = False  # cached: shared by every caller
+
+    def product_rows(self, channels: int) -> int:
+        """Rows of one block product (each ``channels`` rows of the product)."""
+        if self.stable:  # as first released: at most 64 Ki values and 100³ multiply-adds
+            return max(1, min(_BLOCK_VALUES, _GEMM_MNK // self.k) // (channels * self.width))
+        return max(1, -(-_GEMM_ROWS // channels))
+
+    def block_rows(self, channels: int) -> int:
+        """Rows a thread converts to float64 at a time (a chunk of columns at a time in
+        the chunked layout): whole block products, ~1 MiB."""
+        sub = self.product_rows(channels)
+        return sub * max(1, _CONVERT_VALUES // (sub * channels * self.kc))
+
+
+@lru_cache(maxsize=8)
+def _latlong_tables(width: int, height: int, order: int) -> _LatLongTables:
+    return _LatLongTables(width, height, order)
+
+
 class LatLongProjector:
     """Reusable lat-long projection for one map size and order.
 
     Holds the column and row weights so that many maps of the same size (a
     batch, a video, a block-by-block reader) are projected without
-    recomputing them.  Feed rows in any order with :meth:`add_rows`, then read
-    :meth:`result`; or call :meth:`project` on a whole image.
+    recomputing them (they are cached per size and order).  Feed rows in any
+    order with :meth:`add_rows`, then read :meth:`result`; or call
+    :meth:`project` on a whole image.
+
+    :meth:`add_rows` converts a block of rows to float64 (a cache-sized
+    buffer per thread) and reduces every row and channel to its ``2n - 1``
+    Fourier sums by matrix products with the column weights; the blocks of
+    one call run on :data:`THREADS` threads (:func:`_run_blocks`).
+    :meth:`result` contracts the Fourier sums of all rows with the row
+    weights, band by band (see :class:`_LatLongTables` for the layouts).
     """
 
     def __init__(self, width: int, height: int, order: int):
@@ -270,21 +581,14 @@ class LatLongProjector:
         self.order = check_order(order)
         if self.width < 1 or self.height < 1:
             raise ValueError(f"empty lat-long map ({width}×{height})")
-        n = self.order
-        cos_w, sin_w = latlong_column_weights(self.width, n)
-        # one (W, 2n-1) matrix: cos(mφ) for m = 0..n-1, then sin(mφ) for m = 1..n-1
-        self._col_w = np.ascontiguousarray(np.concatenate([cos_w, sin_w[:, 1:]], axis=1))
-        rw = latlong_row_weights(self.height, n)
-        # √2 of the real basis for m > 0
-        scale = np.where(np.arange(n) > 0, math.sqrt(2.0), 1.0)
-        self._row_w = rw * scale[None, None, :]
+        self._t = _latlong_tables(self.width, self.height, self.order)
         self._g = None
 
     def reset(self, channels: int) -> None:
         """Start a new map with ``channels`` channels."""
-        # per-row Fourier sums [row, channel, cos m | sin m]; contracted with the row weights
-        # in result()
-        self._g = np.zeros((self.height, channels, 2 * self.order - 1))
+        # per-row Fourier sums [row, channel, cos m | sin m | zero padding]; contracted with
+        # the row weights in result()
+        self._g = np.zeros((self.height, channels, self._t.kp))
         self._rows_done = np.zeros(self.height, dtype=bool)
 
     @_single_blas_thread
@@ -302,18 +606,43 @@ class LatLongProjector:
         c = len(planes)
         if self._g is None or self._g.shape[1] != c:
             self.reset(c)
-        w = self.width
-        k = self._col_w.shape[1]
-        step = max(1, min(_BLOCK_VALUES, _GEMM_MNK // k) // (c * w))
-        buf = np.empty((min(step, nrows), c, w))
-        for j0 in range(0, nrows, step):
-            r = min(step, nrows - j0)
-            g0 = start + j0
-            blk = buf[:r]
-            for ci, p in enumerate(planes):  # float64 conversion, rows of (channel, column)
-                blk[:, ci, :] = p[j0 : j0 + r]
-            np.matmul(blk.reshape(r * c, w), self._col_w, out=self._g[g0 : g0 + r].reshape(-1, k))
+        t, g = self._t, self._g
+        sub, block = t.product_rows(c), min(nrows, t.block_rows(c))
+        chunked = len(t.spans) > 1
+
+        def state():
+            # float64 rows (channel, column) of one chunk; the chunked layout adds the
+            # chunks' products in `acc`
+            return np.empty((block, c, t.kc)), np.empty((block, c, t.kp)) if chunked else None
+
+        def work(i, bufs):
+            buf, acc = bufs
+            j0 = i * block
+            r = min(block, nrows - j0)
+            out = g[start + j0 : start + j0 + r]
+            for ck, ((c0, c1), col) in enumerate(zip(t.spans, t.col, strict=True)):
+                blk = buf[:r, :, : c1 - c0]
+                for ci, p in enumerate(planes):  # float64 conversion
+                    blk[:, ci, :] = p[j0 : j0 + r, c0:c1]
+                dest = out if ck == 0 else acc[:r]
+                full = r - r % sub
+                if full:
+                    self._products(blk[:full], col, dest[:full], sub)
+                if full < r:
+                    self._products(blk[full:], col, dest[full:], r - full)
+                if ck:
+                    np.add(out, dest, out=out)
+
+        nblocks = -(-nrows // block)
+        _run_blocks(nblocks, work, state, nrows * c * t.width * t.kp, t.kp >= 8)
         self._rows_done[start : start + nrows] = True
+
+    @staticmethod
+    def _products(blk: np.ndarray, col: np.ndarray, out: np.ndarray, sub: int) -> None:
+        # out[r, c, :] = blk[r, c, :] @ col, one product per `sub` rows (batched)
+        r, c, w = blk.shape
+        m = sub * c
+        np.matmul(blk.reshape(r // sub, m, w), col, out=out.reshape(r // sub, m, col.shape[1]))
 
     @_single_blas_thread
     def result(self) -> np.ndarray:
@@ -322,20 +651,17 @@ class LatLongProjector:
             raise ValueError("no rows were added")
         if not self._rows_done.all():
             raise ValueError(f"{int((~self._rows_done).sum())} rows of the map were never added")
-        n = self.order
+        t, n = self._t, self.order
         c = self._g.shape[1]
-        acc_c = np.einsum("jlm,jcm->clm", self._row_w, self._g[:, :, :n])
-        acc_s = np.einsum("jlm,jcm->clm", self._row_w[:, :, 1:], self._g[:, :, n:])
-        aux = np.zeros((n * n, c))
-        for l in range(n):  # noqa: E741
-            base = l * l + l
-            aux[base] = acc_c[:, l, 0]
-            for m in range(1, l + 1):
-                aux[base + m] = acc_c[:, l, m]
-                aux[base - m] = acc_s[:, l, m - 1]
-        # (kept as it was: a batched-matmul contraction saves ~0.6 ms at order 16 but changes
-        # the last bit of every coefficient, and coeffs.json bytes are promised stable)
-        return _aux_to_world(n) @ aux
+        if t.stable:  # as first released (bit for bit)
+            acc_c = np.einsum("jlm,jcm->clm", t.row, self._g[:, :, :n]).transpose(2, 1, 0)
+            acc_s = np.einsum("jlm,jcm->clm", t.row[:, :, 1:], self._g[:, :, n:]).transpose(2, 1, 0)
+        else:  # per Fourier column m: (C, H) @ (H, n)
+            gm = np.ascontiguousarray(self._g.transpose(2, 1, 0)[: t.k])  # [column, c, j]
+            acc_c = np.matmul(gm[:n], t.row_m).transpose(0, 2, 1)
+            acc_s = np.matmul(gm[n:], t.row_m[1:]).transpose(0, 2, 1)
+        sums = np.concatenate([acc_c, acc_s]).reshape(t.k * n, c)  # [(column, l), c]
+        return _aux_to_world(n) @ sums[t.gather]
 
     @_single_blas_thread
     def project(self, image: np.ndarray) -> np.ndarray:
@@ -347,6 +673,32 @@ class LatLongProjector:
         self.reset(len(planes))
         self.add_rows(0, planes)
         return self.result()
+
+
+def prepare_latlong(width: int, height: int, order: int) -> None:
+    """Build (and cache) every table a :class:`LatLongProjector` of this size and order
+    uses: column and row weights, their block layout and the aux-to-world rotation.
+
+    Safe from any thread (e.g. one started while the map decodes, which OpenEXR does
+    without the GIL); the projection then finds them built, and its result is the same.
+    """
+    n = check_order(order)
+    _latlong_tables(int(width), int(height), n)
+    _aux_to_world(n)
+
+
+def clear_caches() -> None:
+    """Forget every weight table this module keeps between calls (a cold, one-shot
+    projection follows: what a timing study of single bakes wants)."""
+    for table in (
+        latlong_column_weights,
+        latlong_row_weights,
+        _latlong_tables,
+        _aux_to_world,
+        _cube_tables,
+        _face_transforms,
+    ):
+        table.cache_clear()
 
 
 def project_latlong(image: np.ndarray, order: int) -> np.ndarray:
@@ -575,14 +927,20 @@ class CubeProjector:
                 blk[g, :, ci] = p  # float64 conversion
         return np.matmul(blk.reshape(-1, r, s).transpose(1, 0, 2), kernel.transpose(0, 2, 1))
 
-    def _blocks(self, start: int, end: int, step: int, table):
-        # blocks of rows start .. end-1, each in one half, with their rows of `table`
-        # (kernel_rows or weights); the bottom half runs over the table rows backwards
+    def _spans(self, start: int, end: int, step: int) -> list[tuple[int, int]]:
+        # blocks of rows start .. end-1 of at most `step` rows, each within one half
+        half = self._t.half
+        return [
+            (i0, min(a1, i0 + step))
+            for a0, a1 in ((start, min(end, half)), (max(start, half), end))
+            for i0 in range(a0, a1, step)
+        ]
+
+    def _table_rows(self, table, i0: int, i1: int) -> np.ndarray:
+        # rows i0 .. i1-1 of `table` (kernel_rows or weights); the bottom half runs over
+        # the table rows backwards
         s, half = self.size, self._t.half
-        for a0, a1 in ((start, min(end, half)), (max(start, half), end)):
-            for i0 in range(a0, a1, step):
-                i1 = min(a1, i0 + step)
-                yield i0, i1, table(i0, i1) if i0 < half else table(s - i1, s - i0)[::-1]
+        return table(i0, i1) if i0 < half else table(s - i1, s - i0)[::-1]
 
     @_single_blas_thread
     def add_face_rows(self, face: int, start: int, rows) -> None:
@@ -602,9 +960,15 @@ class CubeProjector:
         c, npar = len(planes), len(t.degrees)
         self._start(c)
         step = max(1, min(_CUBE_BLOCK_VALUES, _GEMM_MNK // self.order) // (npar * c * s))
-        buf = np.empty((c, min(step, nrows), s))
-        weighted = np.empty((npar, c) + buf.shape[1:])
-        for i0, i1, w in self._blocks(start, start + nrows, step, t.weights):
+        spans = self._spans(start, start + nrows, step)
+
+        def state():
+            buf = np.empty((c, min(step, nrows), s))
+            return buf, np.empty((npar, c) + buf.shape[1:])
+
+        def work(i, bufs):
+            (i0, i1), (buf, weighted) = spans[i], bufs
+            w = self._table_rows(t.weights, i0, i1)
             r = i1 - i0
             for ci, p in enumerate(planes):
                 buf[ci, :r] = p[i0 - start : i1 - start]  # float64 conversion
@@ -613,6 +977,8 @@ class CubeProjector:
             sums = (g.reshape(-1, s) @ t.cheb).reshape(npar, c, r, -1)  # [p, c, row, a]
             for k, (p, deg) in enumerate(t.degrees.items()):
                 self._sums[i0:i1, face, :, t.cols[p]] = sums[k, :, :, : deg + 1].transpose(1, 0, 2)
+
+        _run_blocks(len(spans), work, state, nrows * s * c * npar * self.order, t.ncols >= 8)
         self._done[face, start : start + nrows] = True
 
     @_single_blas_thread
@@ -633,10 +999,18 @@ class CubeProjector:
         c = len(planes)
         self._start(c)
         step = max(1, _CUBE_BLOCK_VALUES // (6 * c * s))
-        buf = np.empty(6 * c * min(step, nrows) * s)
-        for i0, i1, kernel in self._blocks(start, start + nrows, step, t.kernel_rows):
+        spans = self._spans(start, start + nrows, step)
+
+        def work(i, buf):
+            i0, i1 = spans[i]
+            kernel = self._table_rows(t.kernel_rows, i0, i1)
             part = [[p[:, i0 - start : i1 - start] for p in planes]]
             self._sums[i0:i1] = self._reduce(kernel, part, buf).reshape(i1 - i0, 6, c, -1)
+
+        def state():
+            return np.empty(6 * c * min(step, nrows) * s)
+
+        _run_blocks(len(spans), work, state, 6 * nrows * s * c * t.ncols, t.ncols >= 8)
         self._done[:, start : start + nrows] = True
 
     @_single_blas_thread
@@ -646,21 +1020,28 @@ class CubeProjector:
         s, t = self.size, self._t
         if any(p.shape != (6, s, s) for p in faces):
             raise ValueError(f"faces of shape (6, {s}, {s}) expected")
-        self._start(len(faces))
+        c = len(faces)
+        self._start(c)
         h = s // 2
-        step = max(1, _CUBE_BLOCK_VALUES // (12 * len(faces) * s))
-        buf = np.empty(12 * len(faces) * max(1, min(step, h)) * s)
-        for i0 in range(0, h, step):  # rows i and s-1-i of every face share K_i
-            i1 = min(h, i0 + step)
+        step = max(1, _CUBE_BLOCK_VALUES // (12 * c * s))
+        spans = [(i0, min(h, i0 + step)) for i0 in range(0, h, step)]
+
+        def state():
+            return np.empty(12 * c * max(1, min(step, h)) * s)
+
+        def work(i, buf):  # rows i and s-1-i of every face share K_i
+            i0, i1 = spans[i]
             j0, j1 = s - 1 - i0, s - 1 - i1
             top, bottom = [p[:, i0:i1] for p in faces], [p[:, j0:j1:-1] for p in faces]
             sums = self._reduce(t.kernel_rows(i0, i1), [top, bottom], buf)
-            sums = sums.reshape(i1 - i0, 2, 6, len(faces), -1)
+            sums = sums.reshape(i1 - i0, 2, 6, c, -1)
             self._sums[i0:i1], self._sums[j0:j1:-1] = sums[:, 0], sums[:, 1]
+
+        _run_blocks(len(spans), work, state, 6 * s * s * c * t.ncols, t.ncols >= 8)
         if s % 2:  # the middle row
             middle = [[p[:, h : h + 1] for p in faces]]
-            sums = self._reduce(t.kernel_rows(h, h + 1), middle, buf)
-            self._sums[h] = sums.reshape(6, len(faces), -1)
+            sums = self._reduce(t.kernel_rows(h, h + 1), middle, state())
+            self._sums[h] = sums.reshape(6, c, -1)
         self._done[:] = True
 
     @_single_blas_thread

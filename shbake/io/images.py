@@ -49,7 +49,6 @@ import hashlib
 import io
 import os
 import sys
-import tempfile
 import threading
 from dataclasses import dataclass, field
 
@@ -57,7 +56,6 @@ import numpy as np
 
 from shbake.conventions import DEFAULT_MAX_PIXELS
 from shbake.errors import InputError, OutputError, UsageError
-from shbake.io.atomic import atomic_path
 
 __all__ = [
     "ImageData",
@@ -117,15 +115,26 @@ class BackgroundSha256:
 
     Hashing releases the GIL, so the hash of a map runs on a second core while
     the map is decoded and projected (50 ms for a 64 MB file here).
-    :meth:`result` waits for it (and raises what hashing raised).
+    :meth:`result` waits for it (and raises what hashing raised).  A file of
+    at most :data:`SYNC_HASH_BYTES` is hashed by :meth:`result` itself: it
+    takes less time than starting a thread (about 1 ms on a small VM).
     """
+
+    #: Files up to this size are hashed when the hash is asked for, in the caller.
+    SYNC_HASH_BYTES = 1 << 20
 
     def __init__(self, path: str):
         self._path = path
         self._value: str | None = None
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="shbake-sha256", daemon=True)
-        self._thread.start()
+        self._thread = None
+        try:
+            small = os.path.getsize(path) <= self.SYNC_HASH_BYTES
+        except OSError:
+            small = False  # the thread meets the error and result() raises it
+        if not small:
+            self._thread = threading.Thread(target=self._run, name="shbake-sha256", daemon=True)
+            self._thread.start()
 
     def _run(self) -> None:
         try:
@@ -134,7 +143,11 @@ class BackgroundSha256:
             self._error = e
 
     def result(self) -> str:
-        self._thread.join()
+        if self._thread is None:
+            if self._value is None and self._error is None:
+                self._run()
+        else:
+            self._thread.join()
         if self._error is not None:
             raise self._error
         return self._value
@@ -151,9 +164,22 @@ def _c_fflush() -> None:
         ctypes.CDLL(None).fflush(None)
 
 
+def _capture_file():
+    """An anonymous file for captured output: in memory (``memfd_create``) where the
+    system has it, else a temporary file (``tempfile`` is imported only then)."""
+    if hasattr(os, "memfd_create"):
+        try:
+            return open(os.memfd_create("shbake-capture", os.MFD_CLOEXEC), "w+b")  # noqa: SIM115
+        except OSError:
+            pass
+    import tempfile
+
+    return tempfile.TemporaryFile()
+
+
 @contextlib.contextmanager
 def _captured_fds():
-    """Redirect fds 1 and 2 to a temporary file; yield a callable returning the text.
+    """Redirect fds 1 and 2 to an anonymous file; yield a callable returning the text.
 
     Python's own buffers are flushed first (what was printed before goes
     where it belongs) and the C stdio buffers before the descriptors are
@@ -161,7 +187,7 @@ def _captured_fds():
     document being written to stdout is never corrupted.
     """
     _c_fflush()
-    cap = tempfile.TemporaryFile()
+    cap = _capture_file()
     py_cap = io.StringIO()  # pybind11's py::print writes to sys.stdout, whatever it is
     py_saved = (sys.stdout, sys.stderr)
     saved = []
@@ -917,6 +943,8 @@ def write_image(
     names = channels or (["R", "G", "B"] if a.shape[2] == 3 else ["Y"] if a.shape[2] == 1 else None)
     if names is None or len(names) != a.shape[2]:
         raise ValueError(f"channel names {channels} do not fit {a.shape[2]} channels")
+    from shbake.io.atomic import atomic_path  # (its imports: only when a file is written)
+
     try:
         with atomic_path(path) as tmp:
             if path.lower().endswith(".exr"):
