@@ -80,7 +80,8 @@ def _group():
     Conventions (basis, frame, pixel centres) are documented in
     shbake.conventions and recorded in every coeffs.json.  Exit codes:
     0 ok, 1 internal error, 2 usage, 3 bad input file, 4 numerical problem,
-    5 output could not be written.
+    5 output could not be written, 6 --order auto --strict missed its
+    --tolerance, 130 interrupted (batch: 130 SIGINT, 143 SIGTERM).
     """
 
 
