@@ -48,6 +48,7 @@ import tempfile
 import time
 
 import numpy as np
+from load import busy  # benchmarks/load.py: the competing busy processes
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 HDRI = os.environ.get("SHBAKE_HDRI", "/work/shared/data/hdri")
@@ -56,15 +57,6 @@ SIZES = {"1K": 1024, "2K": 2048, "4K": 4096, "8K": 8192}
 TARGETS = {"1K": 1.10, "2K": 1.05, "4K": 1.05, "8K": 1.05}
 
 #: What the competing process spins (as bench_projection's busy mode, one process).
-BUSY_CODE = """
-import numpy as np
-a = np.random.default_rng(0).random((192, 192))
-b = np.ones(1 << 19)
-while True:
-    a @ a
-    b *= 1.0000001
-    b.sum()
-"""
 
 
 def _resample_axis(a: np.ndarray, n: int, axis: int, wrap: bool) -> np.ndarray:
@@ -162,29 +154,6 @@ def run(cmd, env: dict) -> float:
     return dt
 
 
-@contextlib.contextmanager
-def busy(processes: int = 1):
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    procs = [
-        subprocess.Popen(
-            [sys.executable, "-c", BUSY_CODE],
-            env=env,
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        for _ in range(processes)
-    ]
-    try:
-        time.sleep(1.5)  # numpy imported, spinning
-        yield
-    finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            p.wait()
-
-
 def measure(items, runs: int, order: int, mode: str, baseline: str | None = None) -> None:
     env = child_env()
     out = os.path.join(CACHE, "c.json")
@@ -274,7 +243,7 @@ def main() -> None:
     for label, path in items:
         print(f"  {label}: {path} ({os.path.getsize(path) / 2**20:.1f} MiB)")
     for mode in [m for m in args.modes.split(",") if m]:
-        with busy() if mode == "busy" else contextlib.nullcontext():
+        with busy(1) if mode == "busy" else contextlib.nullcontext():
             measure(items, max(1, args.runs), args.order, mode, args.baseline)
     if args.importtime:
         import_report(items[0][1], args.order)

@@ -53,6 +53,8 @@ import sys
 import tempfile
 import time
 
+from load import busy  # benchmarks/load.py: the competing busy processes
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SHARED = os.path.join(os.path.dirname(ROOT), "shared", "data", "hdri")
 
@@ -66,15 +68,6 @@ CASES = (
 NO_ADVICE = ("no advice", ["--order", "3", "--window", "gauss", "--window-width", "1e9"])
 
 #: What a competing process spins: single-threaded BLAS and memory-bound numpy work.
-BUSY_CODE = """
-import numpy as np
-a = np.random.default_rng(0).random((192, 192))
-b = np.ones(1 << 19)
-while True:
-    a @ a
-    b *= 1.0000001
-    b.sum()
-"""
 
 
 def maps() -> list[tuple[str, str, bool]]:
@@ -107,30 +100,6 @@ def run_once(path: str, args: list[str], tree: str | None) -> float:
     t = time.perf_counter()
     subprocess.run(cmd, check=True, env=_env(tree), capture_output=True, cwd=tempfile.gettempdir())
     return time.perf_counter() - t
-
-
-@contextlib.contextmanager
-def busy(processes: int):
-    """``processes`` other interpreters spinning numpy work for the block's duration."""
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    procs = [
-        subprocess.Popen(
-            [sys.executable, "-c", BUSY_CODE],
-            env=env,
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        for _ in range(processes)
-    ]
-    try:
-        time.sleep(1.5)  # numpy imported, spinning
-        yield
-    finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            p.wait()
 
 
 def measure(path: str, cases, trees, runs: int) -> dict:
@@ -199,6 +168,7 @@ from shbake.settings import BakeSettings
 from shbake.source import open_envmap
 from shbake.core import lights as LG
 from shbake.core.projection import project_latlong
+
 
 def best(f, k=7):
     f()

@@ -51,6 +51,7 @@ import tempfile
 import time
 
 import numpy as np
+from load import busy  # benchmarks/load.py: the competing busy processes
 
 try:
     from threadpoolctl import threadpool_limits
@@ -293,39 +294,6 @@ def _use_module(path):
 MODES = ("default", "pinned", "busy")
 
 #: What a competing process spins: single-threaded BLAS and memory-bound numpy work.
-BUSY_CODE = """
-import numpy as np
-a = np.random.default_rng(0).random((192, 192))
-b = np.ones(1 << 19)
-while True:
-    a @ a
-    b *= 1.0000001
-    b.sum()
-"""
-
-
-@contextlib.contextmanager
-def busy(processes=2):
-    """Two (``processes``) other interpreters spinning numpy work for the block's duration."""
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    procs = [
-        subprocess.Popen(
-            [sys.executable, "-c", BUSY_CODE],
-            env=env,
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        for _ in range(processes)
-    ]
-    try:
-        time.sleep(1.5)  # numpy imported, spinning
-        yield
-    finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            p.wait()
 
 
 def mode_context(mode):
@@ -360,6 +328,7 @@ if module:
 else:
     import shbake.core.projection as P
 from shbake.io.images import read_image
+
 planes = [np.ascontiguousarray(p) for p in read_image(path).planes]
 if mode == "pinned":
     from threadpoolctl import threadpool_limits
