@@ -140,25 +140,19 @@ def project_outputs(
         check_pixel_range(irradiance_map, pixels, half)  # before coeffs.json is written
         out.map = (irradiance_map, {"cs": cs, "half": half, **kw}, pixels)
     if preview is not None or verify:
-        from shbake.preview import to_latlong
         from shbake.render import output_chromaticities
 
         read = dataclasses.replace(res.settings.read, layout=res.layout)
         pixels = res.settings.pixels
-        env = None
-        if verify:  # the brute-force truth needs the whole map
+        if verify:  # as `shbake verify` runs: a map beyond the budget is read in blocks
             from shbake.verify import attach
             from shbake.verify import verify as run_verify
 
-            env = open_envmap(input_path, read, pixels, stream=False)
-            out.verify = run_verify(env, cs, where=input_path)
+            out.verify = run_verify(input_path, cs, read=read, pixels=pixels, where=input_path)
             attach(cs, out.verify)
         if preview is not None:
             w, h = preview_width, max(1, preview_width // 2)
-            if env is not None:
-                panel, chroma = to_latlong(env.planes, env.layout, w, h), env.chromaticities
-            else:
-                panel, chroma = source_panel(input_path, read, pixels, w, h)
+            panel, chroma = source_panel(input_path, read, pixels, w, h)
             from shbake.preview import panel_label
 
             panels = preview_panels(cs, quantity, preview_width, None, panel)

@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shbake.conventions import NEGATIVE_WARN_FRACTION, check_order, order_of
+from shbake.conventions import NEGATIVE_WARN_FRACTION, check_order
 from shbake.core import layouts
 from shbake.core.colorimetry import luminance_weights as _luminance_weights
-from shbake.core.lobe import cosine_lobe_factors, radiance_to_irradiance
+from shbake.core.lobe import cosine_lobe_factors
 from shbake.core.projection import (
     CubeProjector,
     LatLongProjector,
@@ -328,25 +328,9 @@ def _measured_errors(radiance, planes, env, lum) -> tuple[dict[int, float], dict
     """
     if planes is None:
         return {}, None
-    if env.layout == layouts.LATLONG:
-        return measured_order_errors(radiance, planes, lum)
-    from shbake.core.basis import sh_eval
-    from shbake.core.reference import map_irradiance, normal_grid, relative_rms_error
-
-    pix = np.stack(planes, axis=-1)
-    if pix[..., 0].size > 1 << 18:
-        return {}, None
-    nrm, wts = normal_grid(64, 32)
-    truth, method = map_irradiance(pix, env.layout, 64, 32)
-    truth = truth.reshape(len(nrm), -1)
-    top = order_of(radiance)
-    y = sh_eval(nrm, top)  # once: each order is a prefix of the bands
-    e_lm = radiance_to_irradiance(radiance)
-    out = {
-        k: relative_rms_error(y[:, : k * k] @ e_lm[: k * k], truth, wts, lum)
-        for k in range(1, top + 1)
-    }
-    return out, {"width": env.width, "height": env.height, "method": method}
+    if env.layout != layouts.LATLONG and planes[0].size > 1 << 18:
+        return {}, None  # the direct sums over a large cube map would be slow
+    return measured_order_errors(radiance, planes, lum, layout=env.layout)
 
 
 def _extract_lights(env: EnvMap, planes, radiance, n: int, s: BakeSettings, tol):

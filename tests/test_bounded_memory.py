@@ -309,3 +309,17 @@ def test_verify_tells_progress_per_block_of_rows(tmp_path, sun_exr, layout):
     whole = verify(p, cs, (16, 8), progress=lines.append)
     assert lines[0] == "reading the map" and lines[-1].startswith("brute-force truth at 16×8")
     _same_figures(streamed, whole)
+
+
+def test_project_verify_reads_a_map_over_the_budget_in_blocks(sun_exr, streamed_calls):
+    """project --verify runs verify as `shbake verify` does: under a small --memory-limit
+    the map is read in blocks (never decoded whole), with the figures of the whole path."""
+    from shbake.outputs import project_outputs
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # kept negatives are warned about
+        res = project_file(sun_exr, 3, memory_limit="64K")
+        out = project_outputs(res, sun_exr, verify=True)
+    assert streamed_calls == [(1024, 512, 64 << 10)]
+    _same_figures(out.verify, verify(sun_exr, res.coeffs))
+    assert res.coeffs.extra["verify"]["coefficients"] == out.verify["coefficients"]

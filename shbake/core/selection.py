@@ -58,6 +58,7 @@ def measured_order_errors(
     planes,
     luminance,
     *,
+    layout: str = "latlong",
     normals: tuple[int, int] = (64, 32),
     max_width: int = MEASURE_WIDTH,
 ) -> tuple[dict[int, float], dict]:
@@ -68,9 +69,11 @@ def measured_order_errors(
     radiance : ndarray, shape ``(N², C)``
         The full map's projection; order ``k`` is its first ``k²`` rows, and
         its irradiance ``E_lm = A_l L_lm`` (Ramamoorthi & Hanrahan 2001).
-    planes : list of C ``(H, W)`` arrays
-        The lat-long map, or a level of its energy-exact pyramid; it is
-        downsampled further while wider than ``max_width`` and its size is even.
+    planes : list of C arrays
+        The map's planes in ``layout``: a lat-long map (or a level of its
+        energy-exact pyramid) is downsampled further while wider than
+        ``max_width`` and its size is even; a cube map is measured on its own
+        texels (:func:`shbake.core.reference.map_irradiance` of its layout).
     luminance : sequence of C floats
         The channel weights of the error.
     normals : (width, height)
@@ -89,13 +92,13 @@ def measured_order_errors(
     from shbake.core.reference import map_irradiance, normal_grid, relative_rms_error
 
     cur = list(planes)
-    h, w = cur[0].shape
-    while w > max_width and w % 2 == 0 and h % 2 == 0:
+    h, w = cur[0].shape[-2:]
+    while layout == "latlong" and w > max_width and w % 2 == 0 and h % 2 == 0:
         cur = [downsample_latlong(p) for p in cur]
         h, w = cur[0].shape
     wn, hn = normals
     nrm, wts = normal_grid(wn, hn)
-    truth, method = map_irradiance(np.stack(cur, axis=-1), "latlong", wn, hn)
+    truth, method = map_irradiance(np.stack(cur, axis=-1), layout, wn, hn)
     truth = truth.reshape(len(nrm), -1)
     top = math.isqrt(len(radiance))
     y = sh_eval(nrm, top)  # once: each order is a prefix of the bands
