@@ -130,7 +130,10 @@ def project_outputs(
     cs = res.coeffs
     out = ProjectOutputs()
     out.where = input_path
-    out.report = ringing_report(cs.irradiance, cs.channels, read_lights(cs))
+    # the report project_file made of these very coefficients, if it made one
+    out.report = res.advice.get("report") or ringing_report(
+        cs.irradiance, cs.channels, read_lights(cs)
+    )
     cs.extra["ringing"] = ringing_record(out.report)
     out.remedies = remedies_for(cs, out.report, res.advice.get("lights"))
     if irradiance_map is not None:

@@ -60,8 +60,9 @@ class ProjectResult:
     stats: dict
     timings: dict = field(default_factory=dict)
     settings: BakeSettings | None = None
-    #: measured alternatives for the summary (not in coeffs.json), e.g. ``lights``:
-    #: ``{"with", "without", "count"}`` predicted errors when the SH ring and no lights were asked
+    #: measured alternatives for the summary (not in coeffs.json): ``report``, the ringing
+    #: report of a plain bake (no lights, no window), and ``lights``: ``{"with", "without",
+    #: "count"}`` predicted errors when the SH ring and no lights were asked
     advice: dict = field(default_factory=dict)
 
     def summary(self, path: str) -> str:
@@ -741,13 +742,15 @@ def _lights_image(env: EnvMap, planes):
 
 
 def _lights_advice(env: EnvMap, planes, radiance, cs: CoeffSet) -> dict:
-    """When the SH irradiance rings: what ``--lights auto`` would predict (a few ms)."""
+    """The ringing report of ``cs`` (no lights, no window: ``report``, which
+    :func:`shbake.outputs.project_outputs` reuses) and, when the SH irradiance rings,
+    what ``--lights auto`` would predict (``lights``; a few ms)."""
     from shbake.core.lights import choose_lights
-    from shbake.core.ringing import luminance_coeffs
-    from shbake.core.windows import min_irradiance
+    from shbake.core.ringing import ringing_report
 
-    if min_irradiance(luminance_coeffs(cs.irradiance, cs.channels))[0] >= 0:
-        return {}
+    report = ringing_report(cs.irradiance, cs.channels)
+    if report["min"] >= 0:
+        return {"report": report}
     choice = choose_lights(
         _lights_image(env, planes),
         radiance,
@@ -756,9 +759,10 @@ def _lights_advice(env: EnvMap, planes, radiance, cs: CoeffSet) -> dict:
         luminance=_luminance_weights(env.chromaticities),
     )
     return {
+        "report": report,
         "lights": {
             "with": choice.predicted_error,
             "without": choice.predicted_error_without_lights,
             "count": len(choice.lights),
-        }
+        },
     }
