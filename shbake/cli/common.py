@@ -89,6 +89,28 @@ def _default_sigterm() -> None:
         pass
 
 
+def _interrupted(process: bool) -> None:
+    """Ctrl-C or SIGTERM reached the command: ``shbake: error: interrupted``, exit 130.
+
+    The work has unwound by now (atomic writers removed their temporary files).  As
+    the process's own entry point (``process``) it then ends at once (``os._exit``
+    after flushing): under load, a signal handled while the interpreter finalised
+    (threads joining, generators closing) could otherwise escape as a second,
+    unhandled KeyboardInterrupt, and Python then ends itself by SIGINT (exit -2,
+    seen in CI) instead of 130.  Called from Python (``main(argv)``) it raises
+    ``SystemExit(130)`` as every other error does.
+    """
+    click.echo("shbake: error: interrupted", err=True)
+    if not process:
+        sys.exit(130)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more to say there
+            pass
+    os._exit(130)
+
+
 def _described(e: ShbakeError) -> str:
     """The error's line; a foreign JSON given for a coeffs.json says what it looks like."""
     from shbake.io.coeffs import ForeignFileError
@@ -120,13 +142,13 @@ def run_command(group: click.Group, argv=None):
         if isinstance(rv, int) and rv:
             sys.exit(rv)
     except click.exceptions.Abort:
-        fail("interrupted", 130)
+        _interrupted(argv is None)
     except click.ClickException as e:
         fail(e.format_message(), e.exit_code)
     except ShbakeError as e:
         fail(_described(e), e.exit_code)
     except KeyboardInterrupt:
-        fail("interrupted", 130)
+        _interrupted(argv is None)
     except BrokenPipeError:
         sys.stderr.close()
         sys.exit(1)
