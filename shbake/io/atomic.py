@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import secrets
 import sys
 from collections.abc import Iterator
 
@@ -73,7 +72,8 @@ def atomic_path(path: str) -> Iterator[str]:
     # the name is chosen first and the file created inside the try, so an
     # interruption at any moment leaves no temporary file behind (the name
     # holds 48 random bits, so it is nobody else's file)
-    tmp = os.path.join(folder, f".{base}.{secrets.token_hex(6)}{TEMP_SUFFIX}{ext}")
+    # os.urandom, not secrets: the same 48 random bits without secrets' ~6 ms import
+    tmp = os.path.join(folder, f".{base}.{os.urandom(6).hex()}{TEMP_SUFFIX}{ext}")
     made = False
     try:
         os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600))
