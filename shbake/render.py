@@ -609,6 +609,29 @@ def ringing_record(report: dict) -> dict:
     }
 
 
+def ringing_from_record(cs: CoeffSet) -> dict | None:
+    """The :func:`ringing_report` the file's ``ringing`` section records (latitude and
+    longitude derived from its direction, as the report does), or ``None`` when the file
+    has no complete section (an older file: search again)."""
+    rec = cs.extra.get("ringing")
+    try:
+        d = [float(v) for v in rec["direction"]]
+        value, mean = float(rec["minimum"]), float(rec["mean"])
+        quantity = str(rec.get("quantity", "irradiance"))
+    except (KeyError, TypeError, ValueError):
+        return None
+    if len(d) != 3:
+        return None
+    return {
+        "quantity": quantity,
+        "min": value,
+        "mean": mean,
+        "direction": d,
+        "latitude_deg": math.degrees(math.asin(max(-1.0, min(1.0, d[1])))),
+        "longitude_deg": math.degrees(math.atan2(d[0], d[2])),
+    }
+
+
 #: Two minima of the same function found by the certified search agree far below this
 #: (relative to the larger of the mean and the minimum); a rotation or a different
 #: window moves the minimum by far more, unless it leaves the function as it was.

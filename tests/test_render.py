@@ -326,3 +326,20 @@ def test_a_pipe_warns_of_ringing_once(tmp_path):
     assert r5.returncode == 0 and "the SH radiance is negative" in r5.stderr, r5.stderr
     # no remedy is named unless its cost was measured (none is, for radiance)
     assert "--window" not in r5.stderr.split("warning:")[1].splitlines()[0]
+
+
+def test_the_ringing_record_gives_back_the_report_it_was_made_from():
+    """ringing_from_record(ringing_record(report)) is the report (what batch reads for a
+    skipped job instead of searching the minimum again); no section gives None."""
+    from shbake.lights import read_lights
+    from shbake.pipeline import project_file
+    from shbake.render import ringing_from_record, ringing_record, ringing_report
+
+    cs = project_file(asset("sky_latlong.exr"), 3).coeffs
+    rep = ringing_report(cs.irradiance, cs.channels, read_lights(cs))
+    cs.extra["ringing"] = json.loads(json.dumps(ringing_record(rep)))  # as a file holds it
+    assert ringing_from_record(cs) == rep
+    del cs.extra["ringing"]
+    assert ringing_from_record(cs) is None
+    cs.extra["ringing"] = {"rings": True}  # incomplete: search again
+    assert ringing_from_record(cs) is None

@@ -255,11 +255,15 @@ def _stale_reason(job: Job, sha: str, out: _Out) -> tuple[str | None, object]:
 
 def _ringing(cs) -> dict:
     """:func:`shbake.render.ringing_report` of ``cs``'s irradiance (its lights included),
-    plus ``rings``: whether the luminance irradiance is negative somewhere."""
+    plus ``rings``: whether the luminance irradiance is negative somewhere.  A file that
+    records it (its ``ringing`` section) is not searched again."""
     from shbake.lights import read_lights
-    from shbake.render import ringing_report
+    from shbake.render import ringing_from_record, ringing_report
 
-    return _with_rings(ringing_report(cs.irradiance, cs.channels, read_lights(cs)))
+    rep = ringing_from_record(cs)
+    if rep is None:
+        rep = ringing_report(cs.irradiance, cs.channels, read_lights(cs))
+    return _with_rings(rep)
 
 
 def _with_rings(report: dict) -> dict:
